@@ -42,7 +42,7 @@ class SceneSpec:
 class SplatLabelSettings:
     """How the harness runs ``jobs/label_sequence.py`` (the pipeline users run)."""
 
-    preset: str = "tiny"  # training preset of the job (tiny on CPU; default needs a GPU)
+    preset: str = "tiny"  # training preset of the job (tiny / small on CPU; default needs a GPU)
     seeds: tuple[int, ...] = (0,)  # training seeds; the first is the "full" run, all give variance
     chunk_length_s: float | None = None  # --chunk-length (None: the job's default, 20 s)
     chunk_overlap: int | None = None  # --chunk-overlap (None: the job's default)
@@ -90,14 +90,14 @@ STANDARD = Suite(
     name="standard",
     scenes=(SceneSpec("urban", seed=0, frames=40), SceneSpec("highway", seed=1, frames=40),
             SceneSpec("crowded", seed=2, frames=40)),
-    splatlabel=SplatLabelSettings(seeds=(0, 1, 2)),
+    splatlabel=SplatLabelSettings(preset="small", seeds=(0, 1, 2)),
     note="Synthetic scenes with exact ground truth. " + ORACLE_NOTE,
 )
 
 KITTI_MINI = Suite(
     name="kitti-mini",
     scenes=(SceneSpec("semantickitti-00-mini", shared="semantickitti-mini/sequences/00"),),
-    splatlabel=SplatLabelSettings(seeds=(0, 1, 2)),
+    splatlabel=SplatLabelSettings(preset="small", seeds=(0, 1, 2)),
     note=("The real SemanticKITTI sample (sequence 00, frames 0-9). 2D soft labels: the oracle "
           "source built from the LiDAR ground truth projected into the images + `realistic` noise; "
           "**these are not SAM 3 numbers**. The sample has no voxel labels: no occupancy scores."),

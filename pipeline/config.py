@@ -12,7 +12,7 @@ from splatlabel.errors import ConfigError
 
 SEMANTIC_SOURCES = ("sam3", "oracle", "parquet")  # names splatlabel.semantics.get_source knows
 OUTPUT_KINDS = ("points", "occupancy")  # what the extract stage can write
-TRAIN_PRESETS = ("tiny", "default")  # names of splatlabel.train.PRESETS the CLI offers
+TRAIN_PRESETS = ("tiny", "small", "default")  # names of splatlabel.train.PRESETS the CLI offers
 # The paper's training ablations: field names of splatlabel.train.config.AblationConfig.
 TRAIN_ABLATIONS = ("hard_labels", "no_virtual_depth", "no_gated_mask", "no_coupled_lifespan")
 

@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from splatlabel.classes import index_to_raw
+from splatlabel.classes import NUM_CLASSES, index_to_raw
 from splatlabel.data.grid import SSC_GRID, VoxelGrid
 from splatlabel.eval.predictions import read_voxel_prediction
 from splatlabel.extract import DEFAULT, FrameJob, chunk_states, extract_frames, occupancy_grid
@@ -97,6 +97,22 @@ def test_moving_gaussian_leaves_no_trail():
         assert labels[voxel_at(SMALL_GRID, [here, 0, 0])] == CAR_RAW
         assert labels[voxel_at(SMALL_GRID, [elsewhere, 0, 0])] == 0
         assert labels[voxel_at(SMALL_GRID, [4.0, 0, 0])] == 0  # nor between the two positions
+
+
+def test_uninformed_gaussians_occupy_voxels_but_take_their_informed_neighbours_class():
+    road = gaussian_set(box_cloud(np.array([4.0, -1.0, -1.9]), np.array([6.0, 1.0, -1.7]), 0.2),
+                        ROAD)
+    unseen = gaussian_set(box_cloud(np.array([6.0, -1.0, -1.9]), np.array([7.0, 1.0, -1.7]),
+                                    0.2), BUILDING)
+    unseen = replace(unseen, sem_probs=np.full_like(unseen.sem_probs, 1.0 / NUM_CLASSES))
+    state = concatenate_states(road, unseen)
+    labels, _ = occupancy_grid(state, np.eye(4), DEFAULT)
+    cell = voxel_at(SSC_GRID, (6.5, 0.0, -1.8))
+    assert labels[cell] == ROAD_RAW
+    everyone = replace(DEFAULT, min_semantic_certainty=0.0)
+    labels_all, _ = occupancy_grid(state, np.eye(4), everyone)
+    assert labels_all[cell] == CAR_RAW  # the argmax of a uniform field is class index 0
+    assert np.array_equal(labels > 0, labels_all > 0)  # the same voxels are occupied
 
 
 def test_dead_and_faint_gaussians_occupy_nothing():

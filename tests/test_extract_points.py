@@ -126,6 +126,32 @@ def test_no_gaussians_leaves_points_unlabelled_rather_than_guessing():
     assert raw.tolist() == [0, 0, 0] and np.all(np.isnan(confidence))
 
 
+def uninformed(state):
+    """The same Gaussians with uniform semantics (what no camera saw keeps from initialisation)."""
+    return replace(state, sem_probs=np.full_like(state.sem_probs, 1.0 / NUM_CLASSES))
+
+
+def test_gaussians_with_uniform_semantics_do_not_vote_while_informed_ones_exist():
+    blob = box_cloud(np.array([-0.5, -0.5, -0.5]), np.array([0.5, 0.5, 0.5]), 0.2)
+    building = gaussian_set(blob, BUILDING)
+    unseen = uninformed(gaussian_set(blob + np.array([6.0, 0.0, 0.0], np.float32), ROAD))
+    state = concatenate_states(building, unseen)
+    points = np.array([[0.0, 0.0, 0.0], [6.0, 0.0, 0.0], [1.5, 0.0, 0.0]])
+    raw, confidence, _ = label_points(state, points, np.eye(4), DEFAULT)
+    _, alone, _ = label_points(building, points, np.eye(4), DEFAULT)
+    # Inside the unseen blob: the nearest informed Gaussian's class, in the lowest band, not the
+    # argmax of a uniform vote (class index 0, "car").
+    assert raw.tolist() == [BUILDING_RAW] * 3
+    assert confidence[1] < DEFAULT.points.low_band
+    np.testing.assert_allclose(confidence, alone, rtol=1e-6)
+    everyone = replace(DEFAULT, min_semantic_certainty=0.0)
+    raw_all, confidence_all, _ = label_points(state, points, np.eye(4), everyone)
+    assert raw_all[1] == CAR_RAW and confidence_all[1] == pytest.approx(DEFAULT.points.low_band)
+    # With no informed Gaussian at all, the uniform ones still label (nothing is dropped).
+    raw_u, confidence_u, _ = label_points(unseen, points, np.eye(4), DEFAULT)
+    assert np.isfinite(confidence_u).all() and raw_u.shape == (3,)
+
+
 def test_normalised_certainty_is_one_for_one_hot_and_zero_for_uniform():
     probs = np.stack([np.eye(NUM_CLASSES)[3], np.full(NUM_CLASSES, 1 / NUM_CLASSES)])
     np.testing.assert_allclose(normalised_certainty(probs), [1.0, 0.0], atol=1e-6)

@@ -239,6 +239,25 @@ def test_depth_and_mask_regularisers():
     assert L.dssim(x, x).item() == pytest.approx(0.0, abs=1e-4)
 
 
+def test_regularisers_of_rendered_rows_leave_unseen_gaussians_without_gradient():
+    from splatlabel.train import losses as L
+
+    model = tiny_model(6)
+    seen = torch.tensor([True, False, True, False, False, True])
+    reg = L.regularisers(model, seen)
+    subset = GaussianModel.from_tensors(
+        {k: v.detach()[seen] for k, v in model.params.items()}, model.config)
+    for name, value in L.regularisers(subset).items():
+        assert reg[name].item() == pytest.approx(value.item(), rel=1e-6), name
+    sum(reg.values()).backward()
+    for key in ("opacity_logit", "log_scales", "mask_logit", "traj"):
+        grad = model.params[key].grad.reshape(6, -1)
+        assert torch.all(grad[~seen] == 0), key
+        assert torch.all(grad[seen].abs().sum(dim=1) > 0), key
+    none_seen = L.regularisers(model, torch.zeros(6, dtype=torch.bool))
+    assert all(v.item() == 0.0 for v in none_seen.values())
+
+
 def test_init_from_lidar_voxelises_colours_and_starts_static():
     import numpy as np
 

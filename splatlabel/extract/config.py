@@ -69,6 +69,8 @@ class ExtractConfig:
     """Everything extraction needs; presets below."""
 
     existence_threshold: float = 0.5  # a Gaussian is alive at t if its existence exceeds this
+    min_semantic_certainty: float = 0.01  # Gaussians this close to uniform semantics (no camera
+    # saw them) neither vote for points nor colour voxels while any informative Gaussian exists
     geometry_filter: bool = True  # False = the `no_geometry_filter` ablation
     filter: GeometryFilterConfig = field(default_factory=GeometryFilterConfig)  # filter settings
     points: PointLabelConfig = field(default_factory=PointLabelConfig)  # point-label settings
@@ -82,6 +84,9 @@ class ExtractConfig:
 
 def validate(config: ExtractConfig) -> None:
     """Raise ConfigError for settings that cannot work."""
+    if not 0.0 <= config.min_semantic_certainty < 1.0:
+        raise ConfigError(
+            f"min_semantic_certainty must lie in [0, 1), got {config.min_semantic_certainty}")
     if not 0.0 <= config.existence_threshold < 1.0:
         raise ConfigError(
             f"existence_threshold must lie in [0, 1), got {config.existence_threshold}")

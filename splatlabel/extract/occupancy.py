@@ -11,7 +11,10 @@ Definitions used here:
 * **Semantic field**: f(x) = Σ_i w_i(x) p_i / Σ_i w_i(x), w_i(x) = o_i exp(−½ m_i(x)²), with p_i the
   Gaussian's class probabilities, o_i its opacity and m_i the Mahalanobis distance; the sum runs
   over the `field_k` Gaussians whose centres are nearest x (KD-tree), which hold nearly all the
-  weight. Where those weights all underflow, the nearest Gaussian's p is used.
+  weight. Where those weights all underflow, the nearest Gaussian's p is used. Only Gaussians
+  with informed (not uniform) semantics make the field while any exists
+  (`ExtractConfig.min_semantic_certainty`): the ones no camera saw still occupy voxels but take
+  the class of their informed neighbours.
 * **Class** of an occupied voxel: argmax of the mean of f at its 8 corner vertices.
 * **Invalid** (never observed): judged from LiDAR rays — the frame's own scan, plus any further
   scans passed as `extra_scans` (e.g. neighbouring frames of the chunk, each from its own sensor
@@ -41,7 +44,7 @@ from splatlabel.extract.gaussians import (
     transform_points,
 )
 from splatlabel.extract.geometry_filter import LidarSupport
-from splatlabel.extract.points import usable_gaussians
+from splatlabel.extract.points import informative_rows, usable_gaussians
 from splatlabel.model.state import GaussianFrameState
 
 # Voxel centres converted to angles per slab when judging observation (memory bound).
@@ -221,6 +224,7 @@ def voxel_classes(gaussians: LidarGaussians, grid: VoxelGrid, occupied: np.ndarr
                   cfg: OccupancyConfig) -> np.ndarray:
     """int64 [M]: class of each occupied voxel (C order): argmax of its 8 corners' mean field.
 
+    gaussians: those the field is made of (they need not be the ones that occupy);
     occupied: bool [nx, ny, nz] in the grid's dims, M of them set.
     """
     voxel_index = np.argwhere(occupied)  # [M, 3]
@@ -305,7 +309,10 @@ def occupancy_grid(state: GaussianFrameState, pose: np.ndarray, config: ExtractC
     gaussians = LidarGaussians(state, pose, min_scale, rows)
     occupied = occupied_voxels(gaussians, grid, cfg)
     labels = np.zeros(grid.dims, dtype=np.uint16)
-    classes = voxel_classes(gaussians, grid, occupied, cfg)
+    informed = informative_rows(state, rows, config.min_semantic_certainty)
+    field_gaussians = gaussians if informed.size == rows.size else LidarGaussians(
+        state, pose, min_scale, informed)
+    classes = voxel_classes(field_gaussians, grid, occupied, cfg)
     labels[occupied] = index_to_raw(classes).astype(np.uint16)
     if points_lidar is None:
         return labels, np.zeros(grid.dims, dtype=bool)

@@ -10,6 +10,8 @@ The label is the argmax of the voted distribution p and its certainty is c = 1 �
 Confidence bands (what the evaluator ranks by):
 
 * a point with voters in the radius gets ``low_band + (1 − low_band) · c``, in [low_band, 1];
+* Gaussians whose semantics are still uniform (no camera saw them) do not vote while informed
+  ones exist (`ExtractConfig.min_semantic_certainty`);
 * a point with no Gaussian in the radius is never dropped: it takes the nearest Gaussian's
   distribution and gets ``low_band · c · radius / (d + ε)`` (d = distance to that Gaussian),
   strictly below low_band, so such points are always the last accepted.
@@ -77,6 +79,18 @@ def usable_gaussians(state: GaussianFrameState, config: ExtractConfig,
     if config.geometry_filter and support is not None:
         rows = rows[support.supports(state.means[rows])]
     return rows
+
+
+def informative_rows(state: GaussianFrameState, rows: np.ndarray,
+                     min_certainty: float) -> np.ndarray:
+    """The rows [M] whose semantics are more certain than `min_certainty`, or all of them when
+    none is. Gaussians no camera saw keep the uniform initial semantics; letting them vote
+    dilutes camera-seen neighbours and, where only they are near, labels a point with the
+    argmax of a uniform distribution (class 0) instead of the nearest informed Gaussian's."""
+    if min_certainty <= 0 or rows.size == 0:
+        return rows
+    informed = rows[normalised_certainty(np.asarray(state.sem_probs)[rows]) >= min_certainty]
+    return informed if informed.size else rows
 
 
 def rows_near_points(means: np.ndarray, rows: np.ndarray, points_world: np.ndarray,
@@ -165,6 +179,7 @@ def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.n
     check_scan(points_lidar, pose)
     points_world = transform_points(pose, points_lidar)
     rows = usable_gaussians(state, config, support)
+    rows = informative_rows(state, rows, config.min_semantic_certainty)
     if rows.size == 0 or len(points_world) == 0:
         num_classes = state.sem_probs.shape[1]
         probs = np.zeros((len(points_world), num_classes), dtype=np.float32)

@@ -3,7 +3,8 @@
 ``DEFAULT`` follows the paper and 3DGS-MCMC where they state a value (30k steps, noise_lr 5e5,
 refinement every 100 steps between 500 and 25k, 5 % growth, opacity/scale regularisers 0.01,
 D-SSIM weight 0.2); the rest are our choices, documented per field. ``TINY`` is sized for tests:
-a 20-frame synthetic chunk on 2 CPU cores in well under two minutes.
+a 20-frame synthetic chunk on 2 CPU cores in well under two minutes; ``SMALL`` is ``TINY`` with
+both cameras and more Gaussians, the preset of the CPU label-quality benchmark.
 """
 
 from __future__ import annotations
@@ -82,6 +83,8 @@ class LossConfig:
     traj_l1: float = 0.02  # L1 on trajectory coefficients (smooth paths)
     opacity_reg: float = 0.01  # 3DGS-MCMC opacity regulariser (mean opacity)
     scale_reg: float = 0.01  # 3DGS-MCMC scale regulariser (mean scale)
+    regularise_rendered_only: bool = True  # per-Gaussian regularisers average over the step's
+    # rendered Gaussians only (see splatlabel.train.losses.regularisers); False = over all
     residual_threshold: float = 1.0  # m: LiDAR pixels off by more become spawn candidates
 
 
@@ -160,14 +163,29 @@ TINY = TrainConfig(
     losses=LossConfig(ssim_lambda=0.0),
     virtual=VirtualConfig(count=4, fov_deg=90.0, width=64, height=32),
     sharpness=SharpnessSchedule(k_start=2.0, k_end=12.0, ramp_start=0.1, ramp_end=0.8),
+    # noise_lr: 3DGS-MCMC's 5e5 is for scenes normalised to unit size; the noise is shaped by
+    # each Gaussian's covariance, here in square metres of decimetre-sized Gaussians, and at 5e5
+    # faint Gaussians jumped metres per step: on a 40-frame urban chunk only 48-65 % of LiDAR
+    # points kept a live Gaussian within 0.5 m after 600 steps (5e3: 74-80 %, +0.9 point mIoU).
     strategy=MCMCStrategy(cap_max=9000, refine_start_iter=100, refine_stop_iter=500,
-                          refine_every=50, growth_rate=0.05, geometry_samples=512,
+                          noise_lr=5e3, refine_every=50, growth_rate=0.05, geometry_samples=512,
                           explore_every=100, clone_every=200, spawn=GEOMETRY_SPAWN),
     log_every=25,
     checkpoint_every=200,
 )
 
-PRESETS: dict[str, TrainConfig] = {"tiny": TINY, "default": DEFAULT}
+# `tiny` scaled up for CPU benchmarks of label quality (benchmarks/quality.py): both cameras
+# supervise, and the chunk starts from 4x as many Gaussians on a coarser, complete voxel grid
+# (tiny's 6000 are a random subset of a finer one). Each measured on a 40-frame urban chunk,
+# one training seed: both cameras +1.5 point mIoU, more Gaussians +1.9 (2.5x the training time).
+SMALL = replace(
+    copy.deepcopy(TINY),
+    data=replace(TINY.data, cams=(2, 3)),
+    init=replace(TINY.init, voxel_size=0.7, max_gaussians=24_000),
+    strategy=replace(TINY.strategy, cap_max=36_000),
+)
+
+PRESETS: dict[str, TrainConfig] = {"tiny": TINY, "small": SMALL, "default": DEFAULT}
 
 
 def get_preset(name: str) -> TrainConfig:

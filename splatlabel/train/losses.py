@@ -102,11 +102,21 @@ def mask_regularisers(mask: Tensor) -> tuple[Tensor, Tensor]:
     return mask.mean(), entropy.mean()
 
 
-def regularisers(model: GaussianModel) -> dict[str, Tensor]:
-    """Per-Gaussian regularisers: mask L1 + entropy, trajectory L1, MCMC opacity and scale."""
+def regularisers(model: GaussianModel, rows: Tensor | None = None) -> dict[str, Tensor]:
+    """Per-Gaussian regularisers: mask L1 + entropy, trajectory L1, MCMC opacity and scale,
+    averaged over ``rows`` (bool [N], e.g. the Gaussians the step rendered; None = all).
+
+    Why restrict them: under Adam a small gradient of constant sign moves a parameter at the full
+    learning rate. A Gaussian out of view gets only regulariser gradients, so averaging over all
+    Gaussians drives every rarely seen one's opacity, scale, mask and trajectory to zero at full
+    speed between its views (measured on a 40-frame urban chunk: median opacity of live Gaussians
+    0.5 → 0.04 in 600 steps).
+    """
     p = model.params
-    if len(model) == 0:
-        zero = p["means"].sum() * 0.0
+    if rows is not None:
+        p = {name: value[rows] for name, value in p.items()}
+    if len(p["means"]) == 0:
+        zero = model.params["means"].sum() * 0.0
         return {k: zero for k in ("mask_l1", "mask_entropy", "traj_l1", "opacity", "scale")}
     sparsity, entropy = mask_regularisers(torch.sigmoid(p["mask_logit"]))
     return {"mask_l1": sparsity, "mask_entropy": entropy, "traj_l1": p["traj"].abs().mean(),

@@ -158,12 +158,14 @@ def step_losses(model: GaussianModel, views: Views, background: Tensor, f: int, 
     residuals = residual_points(out, views.depth[f, c], views.viewmats[f, c], views.K[c],
                                 lc.residual_threshold, generator)
     hv, wv = views.virtual_depth.shape[2:]
+    rendered = out.visible.clone()
     for j in v:
         vout, _ = render_view(model, t, k, views.virtual_viewmats[f, j], views.virtual_K, wv, hv,
                               False, config.backend)
         terms[f"virtual_depth_{j}"] = lc.depth_virtual / len(v) * L.depth_l1(
             vout.depth, vout.alpha, views.virtual_depth[f, j], lc.depth_alpha)
-    reg = L.regularisers(model)
+        rendered |= vout.visible
+    reg = L.regularisers(model, rendered if lc.regularise_rendered_only else None)
     terms.update({"mask_l1": lc.mask_l1 * reg["mask_l1"],
                   "mask_entropy": lc.mask_entropy * reg["mask_entropy"],
                   "traj_l1": lc.traj_l1 * reg["traj_l1"], "opacity_reg": lc.opacity_reg *

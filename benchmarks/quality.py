@@ -354,11 +354,12 @@ POINT_COLUMNS = ("mIoU-19", "mIoU-11", "mIoU-19@65.3", "mIoU-11@65.3", "recall@6
 OCCUPANCY_COLUMNS = ("occ IoU", "occ mIoU-19", "occ mIoU-18", "trail vox/frame", "trail fraction")
 # metrics an ablation is judged on, and whether higher is better
 ABLATION_METRICS = {"mIoU-19": True, "mIoU-19@65.3": True, "AUGRC all": False,
-                    "occ mIoU-19": True, "trail fraction": False}
+                    "occ IoU": True, "occ mIoU-19": True, "trail fraction": False}
 TRAIL_NOTE = ("Trails (`splatlabel.eval.trails`): occupied voxels that the ground truth holds "
               "empty, inside a moving actor's box at another frame's pose, outside every actor's "
               "current box; per frame, and as a fraction of the moving actors' current voxels.")
-VARIANCE_METRICS = ("mIoU-19", "mIoU-19@65.3", "AUGRC all", "occ mIoU-19", "trail fraction")
+VARIANCE_METRICS = ("mIoU-19", "mIoU-19@65.3", "AUGRC all", "occ IoU", "occ mIoU-19",
+                    "trail fraction")
 
 
 def fmt(value: float | None, digits: int = 2) -> str:
@@ -404,9 +405,12 @@ def paired_means(scenes: list[SceneResult], metric: str, a: str = FULL,
     return statistics.fmean(p[0] for p in pairs), statistics.fmean(p[1] for p in pairs)
 
 
-def ablation_results(scenes: list[SceneResult]) -> list[dict]:
-    """Per ablation run: its deltas to the full run of the same scene and what it degrades."""
+def ablation_results(scenes: list[SceneResult],
+                     variance: dict[str, dict[str, dict]] | None = None) -> list[dict]:
+    """Per ablation run: its deltas to the full run of the same scene, what it degrades and,
+    with the seed variance of the full runs, which of those degradations exceed the seed std."""
     rows = []
+    variance = variance or {}
     for s in scenes:
         full = s.run(FULL)
         for r in (r for r in s.runs if r.role == "ablation"):
@@ -420,6 +424,9 @@ def ablation_results(scenes: list[SceneResult]) -> list[dict]:
                                    if deltas[m] is not None and (-deltas[m] if higher_better
                                                                  else deltas[m])
                                    >= TARGETS.degrade_min]
+                spread = variance.get(s.spec.name, {})
+                row["beyond_seed_std"] = [m for m in row["degraded"] if m in spread
+                                          and abs(deltas[m]) > spread[m]["std"]]
             elif r.ok:
                 row["status"] = "no full run to compare with"
             rows.append(row)
@@ -435,7 +442,8 @@ def ablation_table(rows: list[dict]) -> str:
             table.append([row["scene"], row["variant"]]
                          + [f"{row['deltas'][m]:+.2f}" if row["deltas"][m] is not None else "–"
                             for m in ABLATION_METRICS]
-                         + [", ".join(row["degraded"]) or "**none**"])
+                         + [", ".join(m + ("*" if m in row.get("beyond_seed_std", ()) else "")
+                                      for m in row["degraded"]) or "**none**"])
         else:
             table.append([row["scene"], row["variant"], row["status"]]
                          + [""] * len(ABLATION_METRICS))
@@ -556,7 +564,10 @@ def suite_markdown(suite: Suite, scenes: list[SceneResult], checks: list[dict],
              targets_table(checks), ""]
     if ablations:
         parts += ["## Ablations (variant − full SplatLabel, same scene and seed)",
-                  ablation_table(ablations), ""]
+                  "A metric is listed under *degrades* when it got worse by at least "
+                  f"{TARGETS.degrade_min} points; * marks a degradation larger than the standard "
+                  "deviation of the full run over training seeds on that scene (when measured).",
+                  "", ablation_table(ablations), ""]
     if variance:
         parts += ["## SplatLabel over training seeds (mean ± std)", variance_table(variance), ""]
     for s in scenes:
@@ -574,17 +585,37 @@ def run_json(run: LabellerRun) -> dict:
 
 def write_report(suite: Suite, scenes: list[SceneResult], out: Path, seconds: float) -> dict:
     """report.md and report.json of a finished suite; returns the JSON payload."""
-    ablations = ablation_results(scenes)
     variance = seed_variance(scenes)
+    ablations = ablation_results(scenes, variance)
     checks = target_checks(scenes, ablations)
     (out / "report.md").write_text(suite_markdown(suite, scenes, checks, ablations, variance,
                                                   seconds))
     payload = {"suite": suite.name, "note": suite.note, "seconds": seconds, "targets": checks,
                "ablations": ablations, "variance": variance,
                "scenes": {s.spec.name: {"sequence": str(s.seq_dir), "figures": s.figures,
+                                        "generate_seconds": s.generate_seconds,
                                         "runs": [run_json(r) for r in s.runs]} for s in scenes}}
     (out / "report.json").write_text(json.dumps(payload, indent=1))
     return payload
+
+
+def load_report(suite: Suite, path: Path) -> tuple[list[SceneResult], float]:
+    """(scenes, total seconds) of a finished run's report.json, to re-render its report after
+    a change of the report code without labelling anything again."""
+    try:
+        payload = json.loads(path.read_text())
+        specs = {spec.name: spec for spec in suite.scenes}
+        scenes = [SceneResult(specs[name], Path(entry["sequence"]),
+                              entry.get("generate_seconds", 0.0),
+                              [LabellerRun(r["labeller"], r["name"], Path(), r["status"],
+                                           r["role"], r["seed"], r["variant"], r["seconds"],
+                                           r["frames"], r["stages"], r["points"],
+                                           r["occupancy"], r["trails"])
+                               for r in entry["runs"]], entry["figures"])
+                  for name, entry in payload["scenes"].items()]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise DataError(path, f"not a report.json of suite {suite.name!r}: {exc!r}") from exc
+    return scenes, float(payload["seconds"])
 
 
 # ---------------------------------------------------------------------------------- CLI
@@ -608,6 +639,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", help="training preset of the job (default: the suite's)")
     p.add_argument("--job-inline", action="store_true", help="run the job with --inline (no Ray)")
     p.add_argument("--max-scenes", type=int, help="only the first N scenes of the suite")
+    p.add_argument("--rerender", action="store_true", help="only re-write report.md and "
+                   "report.json from OUT/report.json of a finished run (figures are kept)")
     return p
 
 
@@ -647,7 +680,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         suite, labellers = configure(args)
-        run_suite(suite, labellers, args.out, args.ablations)
+        if args.rerender:
+            scenes, seconds = load_report(suite, args.out / "report.json")
+            write_report(suite, scenes, args.out, seconds)
+        else:
+            run_suite(suite, labellers, args.out, args.ablations)
     except (ConfigError, DataError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

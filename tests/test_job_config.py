@@ -51,3 +51,20 @@ def test_job_ablation_names_are_the_trainer_switches():
     from splatlabel.train.config import AblationConfig
 
     assert TRAIN_ABLATIONS == tuple(f.name for f in dataclasses.fields(AblationConfig))
+
+
+def test_job_preset_names_are_the_trainer_presets():
+    from pipeline.config import TRAIN_PRESETS
+    from splatlabel.train.config import PRESETS
+
+    assert set(TRAIN_PRESETS) == set(PRESETS)
+
+
+def test_small_preset_is_tiny_with_both_cameras_and_more_gaussians():
+    small = train_preset(SimpleNamespace(config=job(training=TrainingConfig(preset="small"))))
+    tiny = train_preset(SimpleNamespace(config=job(training=TrainingConfig(preset="tiny"))))
+    assert small.data.cams == (2, 3) and tiny.data.cams == (2,)
+    assert small.init.max_gaussians > tiny.init.max_gaussians
+    assert small.strategy.cap_max > tiny.strategy.cap_max
+    assert small.optim == tiny.optim and small.losses == tiny.losses
+    assert small.init.motion.enabled and tiny.init.motion.enabled

@@ -91,6 +91,28 @@ def test_targets_and_ablation_verdicts():
     assert checks["occupancy"]["met"] is None  # no occupancy measured: no verdict
 
 
+def test_degradations_beyond_the_seed_spread_are_marked_and_reports_rerender(tmp_path):
+    runs = [fake_run("voting", miou=30.0, miou_653=40.0, augrc=30.0),
+            fake_run("splatlabel", miou=40.0, miou_653=47.0, augrc=20.0)]
+    runs += [fake_run(f"splatlabel seed {k}", "seed", miou=40.0 + d, miou_653=47.0, augrc=20.0)
+             for k, d in ((1, 1.0), (2, -1.0))]  # mIoU-19 std over the 3 seeds: 1.0
+    runs += [fake_run("splatlabel hard labels", "ablation", miou=39.5, miou_653=45.0,
+                      augrc=20.0)]
+    scene = quality.SceneResult(SMOKE.scenes[0], Path("."), 1.5, runs=runs)
+    variance = quality.seed_variance([scene])
+    (row,) = quality.ablation_results([scene], variance)
+    assert row["degraded"] == ["mIoU-19", "mIoU-19@65.3"]
+    assert row["beyond_seed_std"] == ["mIoU-19@65.3"]  # -0.5 is within the seed std of 1.0
+    assert "mIoU-19, mIoU-19@65.3*" in quality.ablation_table([row])
+    first = quality.write_report(SMOKE, [scene], tmp_path, 12.0)
+    assert quality.main(["--suite", "smoke", "--out", str(tmp_path), "--rerender"]) == 0
+    again = json.loads((tmp_path / "report.json").read_text())
+    assert again["targets"] == first["targets"] and again["ablations"] == first["ablations"]
+    assert again["scenes"] == json.loads(json.dumps(first["scenes"]))
+    (tmp_path / "report.json").write_text("{}")
+    assert quality.main(["--suite", "smoke", "--out", str(tmp_path), "--rerender"]) == 2
+
+
 @pytest.mark.slow
 def test_smoke_suite_with_splatlabel(tmp_path):
     out = tmp_path / "smoke"

@@ -16,6 +16,7 @@ from splatlabel.errors import ConfigError
 from splatlabel.model.params import ModelConfig
 from splatlabel.model.temporal import SharpnessSchedule
 from splatlabel.train.lifting import LiftConfig
+from splatlabel.train.motion import MotionInitConfig
 from splatlabel.train.ops import SpawnConfig
 from splatlabel.train.strategy import MCMCStrategy
 
@@ -40,6 +41,7 @@ class InitConfig:
     min_scale: float = 0.02  # m, clamp of the initial scale
     max_scale: float = 1.0  # m, clamp of the initial scale
     spawn: SpawnConfig = field(default_factory=SpawnConfig)  # opacity, lifespan, mask, colour
+    motion: MotionInitConfig = field(default_factory=MotionInitConfig)  # moving-actor init (off)
 
 
 @dataclass
@@ -152,14 +154,20 @@ DEFAULT = TrainConfig()
 # Short initial windows (±2 frames of a 20-frame chunk) so that an opened mask hides a moving
 # actor's initial LiDAR trail quickly; geometry spawns use the same settings.
 TINY_SPAWN = SpawnConfig(lifespan=0.1)
+# Moving LiDAR clusters start as Gaussians moving along their fitted path (issue 5): on the
+# one-car chunks (seeds 0, 1) the median motion error over 3 frames fell from 1.9-2.4 m to
+# 0.2-0.3 m with traj_lr 5e-3 (at tiny's former 5e-2, Adam's noisy steps shrank the initial
+# velocities: 0.9 m). The lower traj_lr alone raises the road/building mean mask 0.10 -> 0.15,
+# mostly on faint or absent Gaussians (present ones: 0.10-0.11).
+TINY_MOTION = MotionInitConfig(enabled=True)
 # Geometry-guided spawns start undecided (M = 0.5), as MCMCStrategy's default.
 GEOMETRY_SPAWN = SpawnConfig(lifespan=0.1, mask_logit=0.0)
 
 TINY = TrainConfig(
     model=ModelConfig(poly_degree=2, fourier_degree=1),
     data=DataConfig(image_scale=0.5, lidar_stride=2),
-    init=InitConfig(voxel_size=0.35, max_gaussians=6000, spawn=TINY_SPAWN),
-    optim=OptimConfig(steps=600, means_lr=4e-3, mask_lr=0.1, opacity_lr=0.05, traj_lr=0.05),
+    init=InitConfig(voxel_size=0.35, max_gaussians=6000, spawn=TINY_SPAWN, motion=TINY_MOTION),
+    optim=OptimConfig(steps=600, means_lr=4e-3, mask_lr=0.1, opacity_lr=0.05, traj_lr=5e-3),
     losses=LossConfig(ssim_lambda=0.0),
     virtual=VirtualConfig(count=4, fov_deg=90.0, width=64, height=32),
     sharpness=SharpnessSchedule(k_start=2.0, k_end=12.0, ramp_start=0.1, ramp_end=0.8),
@@ -178,6 +186,8 @@ TINY = TrainConfig(
 # supervise, and the chunk starts from 4x as many Gaussians on a coarser, complete voxel grid
 # (tiny's 6000 are a random subset of a finer one). Each measured on a 40-frame urban chunk,
 # one training seed: both cameras +1.5 point mIoU, more Gaussians +1.9 (2.5x the training time).
+# Like tiny it starts moving LiDAR clusters as moving Gaussians: on the urban chunk that took
+# point mIoU-19 16.6 -> 23.2 and AUGRC 35.9 -> 32.9 (one seed).
 SMALL = replace(
     copy.deepcopy(TINY),
     data=replace(TINY.data, cams=(2, 3)),

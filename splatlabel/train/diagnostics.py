@@ -136,10 +136,14 @@ def motion_report(model: GaussianModel, data: ChunkData, poses: np.ndarray, size
 
 def class_mask_mean(model: GaussianModel, data: ChunkData, points_index: np.ndarray,
                     points: np.ndarray, classes: set[int], radius: float = 0.3) -> float:
-    """Mean M of Gaussians (at t = 0.5) whose nearest LiDAR point (within radius) has one of
-    ``classes`` (class indices); points [P, 3] world with class index points_index [P]."""
+    """Mean M of Gaussians present at t = 0.5 whose nearest LiDAR point (within radius) has one
+    of ``classes`` (class indices); points [P, 3] world with class index points_index [P].
+
+    Only present Gaussians count: one outside its window sits wherever its trajectory
+    extrapolates to (a car's, on the road ahead of it) without being part of the scene then."""
     from scipy.spatial import cKDTree
     state = model.state_at(0.5)
     dist, nearest = cKDTree(points).query(state.means)
-    pick = (dist <= radius) & np.isin(points_index[nearest], list(classes))
+    pick = ((dist <= radius) & np.isin(points_index[nearest], list(classes))
+            & (state.opacities >= PRESENT_OPACITY))
     return float(state.motion_mask[pick].mean()) if pick.any() else float("nan")

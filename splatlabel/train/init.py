@@ -1,6 +1,11 @@
 """Initial Gaussians from the chunk's accumulated LiDAR (paper Sec. III): one Gaussian per occupied
 voxel (open3d voxel downsampling in the world frame), mask closed (static), semantics uniform,
 colour averaged over the images where the point projects, τ = time of the nearest raw point.
+
+With ``InitConfig.motion.enabled`` the LiDAR of moving actors (found without boxes, see
+``splatlabel.train.motion``) is taken out of that static init: each track starts instead as
+Gaussians at one reference frame, mask open, window covering the track, moving along its fitted
+path.
 """
 
 from __future__ import annotations
@@ -10,9 +15,18 @@ import open3d as o3d
 import torch
 from scipy.spatial import cKDTree
 
+from splatlabel.model import temporal
 from splatlabel.model.params import GaussianModel, ModelConfig, param_shapes
 from splatlabel.train.config import InitConfig
 from splatlabel.train.data import ChunkData
+from splatlabel.train.motion import (
+    Track,
+    find_moving,
+    path_offset,
+    path_to_coeffs,
+    to_reference,
+    window_half_width,
+)
 from splatlabel.train.ops import fresh_rows
 
 MIN_COLOR_DEPTH_M = 0.1  # points nearer than this to a camera take no colour from its image
@@ -33,16 +47,20 @@ def neighbour_scales(points: np.ndarray, config: InitConfig) -> np.ndarray:
     return np.clip(rms, config.min_scale, config.max_scale).astype(np.float32)
 
 
-def project_colors(points: np.ndarray, data: ChunkData, default: float) -> np.ndarray:
+def project_colors(points: np.ndarray, data: ChunkData, default: float,
+                   offsets: np.ndarray | None = None) -> np.ndarray:
     """Mean RGB [V, 3] of points [V, 3] (world) over every image that sees them; default if none.
+
+    offsets [F, V, 3] (optional): displacement of each point at frame f (moving Gaussians).
 
     Occlusion is ignored: early training repaints what a wrong average gets wrong.
     """
     w, h = data.size
     total = np.zeros((len(points), 3))
     count = np.zeros(len(points))
-    homogeneous = np.concatenate([points, np.ones((len(points), 1), np.float32)], axis=1)
     for f in range(len(data)):
+        moved = points if offsets is None else points + offsets[f]
+        homogeneous = np.concatenate([moved, np.ones((len(points), 1))], axis=1)
         for c in range(len(data.cams)):
             cam = homogeneous.astype(np.float64) @ data.viewmat(f, c).T
             z = cam[:, 2]
@@ -59,21 +77,68 @@ def project_colors(points: np.ndarray, data: ChunkData, default: float) -> np.nd
     return colors.astype(np.float32)
 
 
+def track_rows(track: Track, points: np.ndarray, frame: np.ndarray, data: ChunkData,
+               config: InitConfig, empty: GaussianModel) -> dict[str, torch.Tensor]:
+    """Rows of one track's Gaussians from its points [M, 3] (world, seen at frames int [M]):
+    voxel centroids of the points moved back to τ, mask open, window covering the frames, kernel
+    coefficients following the fitted path (Δ(t) − Δ(τ) = path(t − τ) / M, so the mask-scaled
+    position follows the path exactly)."""
+    motion, cfg = config.motion, empty.config
+    cloud = voxel_downsample(to_reference(points, frame, track, data.times), config.voxel_size)
+    offsets = path_offset(track.path, data.times - track.tau)[:, None, :]  # [F, 1, 3]
+    colors = project_colors(cloud, data, config.spawn.gray,
+                            np.broadcast_to(offsets, (len(data), len(cloud), 3)))
+    rows = fresh_rows(torch.from_numpy(cloud), torch.full((len(cloud),), track.tau), empty,
+                      config.spawn, torch.from_numpy(neighbour_scales(cloud, config)),
+                      torch.from_numpy(colors))
+    mask = torch.sigmoid(torch.tensor(motion.mask_logit))
+    half = torch.tensor(window_half_width(track, frame, data.times, motion))
+    rows["mask_logit"] = torch.full((len(cloud),), motion.mask_logit)
+    rows["log_lifespan"] = torch.log(temporal.base_lifespan_for(
+        mask, half, temporal.MIN_LIFESPAN_DIVISOR)).expand(len(cloud)).clone()
+    coeffs = path_to_coeffs(track.path, track.tau, cfg.poly_degree, cfg.fourier_degree)
+    rows["traj"] = (torch.from_numpy(coeffs).float() / mask)[None].repeat(len(cloud), 1, 1)
+    return rows
+
+
+def concat_rows(parts: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """Row dicts (one tensor [M_i, ...] per group) concatenated along the rows."""
+    return {key: torch.cat([part[key] for part in parts]) for key in parts[0]}
+
+
 def init_model(data: ChunkData, config: InitConfig, model_config: ModelConfig, seed: int = 0,
                device: torch.device | str = "cpu") -> GaussianModel:
     """The chunk's initial Gaussians (see the module docstring)."""
     raw, frame_index = data.world_points()
+    empty = GaussianModel.from_tensors(
+        {k: torch.zeros((0, *s)) for k, s in param_shapes(model_config).items()}, model_config)
+    moving = []
+    if config.motion.enabled:
+        tracks, members = find_moving(raw, frame_index, data.sweeps, data.lidar_poses,
+                                      data.times, config.motion)
+        moving = [track_rows(t, raw[m], frame_index[m], data, config, empty)
+                  for t, m in zip(tracks, members, strict=True)]
+        trail = np.zeros(len(raw), dtype=bool)
+        for m in members:
+            trail[m] = True
+        raw, frame_index = raw[~trail], frame_index[~trail]
+    budget = max(config.max_gaussians - sum(len(r["means"]) for r in moving), 0)
+    rows = static_rows(raw, frame_index, data, config, empty, budget, seed)
+    return GaussianModel.from_tensors(concat_rows([rows, *moving]), model_config,
+                                      dict(data.meta)).to(device)
+
+
+def static_rows(raw: np.ndarray, frame_index: np.ndarray, data: ChunkData, config: InitConfig,
+                empty: GaussianModel, budget: int, seed: int) -> dict[str, torch.Tensor]:
+    """Static Gaussians from accumulated points raw [P, 3] (frames int [P]): at most ``budget``
+    voxel centroids, mask closed, τ = time of the nearest raw point."""
     points = voxel_downsample(raw, config.voxel_size)
-    if len(points) > config.max_gaussians:
-        keep = np.random.default_rng(seed).choice(len(points), config.max_gaussians, replace=False)
+    if len(points) > budget:
+        keep = np.random.default_rng(seed).choice(len(points), budget, replace=False)
         points = points[np.sort(keep)]
     _, nearest = cKDTree(raw).query(points)
     times = data.times[frame_index[nearest]]
     scales = neighbour_scales(points, config)
     colors = project_colors(points, data, config.spawn.gray)
-    empty = GaussianModel.from_tensors(
-        {k: torch.zeros((0, *s)) for k, s in param_shapes(model_config).items()}, model_config)
-    rows = fresh_rows(torch.from_numpy(points), torch.from_numpy(times).float(), empty,
+    return fresh_rows(torch.from_numpy(points), torch.from_numpy(times).float(), empty,
                       config.spawn, torch.from_numpy(scales), torch.from_numpy(colors))
-    return GaussianModel.from_tensors(rows, model_config, dict(data.meta)).to(device)
-

@@ -1,0 +1,392 @@
+"""Motion-aware LiDAR initialisation without boxes (issue 5; paper Sec. III, temporal manifold).
+
+The chunk's accumulated LiDAR leaves a trail of a moving actor: one copy of it per frame. Started
+as static Gaussians on every voxel of that trail, the optimiser only needs to shorten lifespans,
+and nothing moves. Here the trail is found and replaced by Gaussians that move:
+
+1. ``transient_points``: among points clear of the ground (``above_ground``), one is a candidate
+   when no point of a frame at least ``far_frames`` away lies in its (dilated) voxel, and dynamic
+   when other sweeps also saw through its place (``seen_free_counts``: a ray of that sweep with
+   about the same direction returns farther);
+2. ``frame_clusters``: dynamic points are clustered per frame (touching occupied cells);
+3. ``link_tracks`` links clusters of consecutive frames by nearest centroid within a max speed,
+   ``fit_path`` fits each track's centroid path (least squares, polynomial in t − τ) and
+   ``refine_velocity`` aligns consecutive frames' points to correct its horizontal velocity;
+4. ``track_gaussians``: the track's points of every frame, moved back to a reference frame along
+   the fitted path, give the actor's Gaussians at that frame (mask open, τ = its time, lifespan
+   covering the track, trajectory = fitted path, see ``path_to_coeffs``); candidates along the
+   predicted path (``absorb_trail``) also leave the static init.
+
+Shapes: points are world metres float [P, 3], frame indices int [P], times normalised in [0, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+# 27 voxel offsets of a 3x3x3 neighbourhood.
+_NEIGHBOURHOOD = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+# Voxel coordinates are packed into one int64 key (21 bits per axis) with this offset.
+_KEY_OFFSET = 1 << 20
+# Cells of consecutive frames lie this many cells apart on the lifted frame axis (> 1: no touch).
+_FRAME_CELL_GAP = 4
+
+
+@dataclass(frozen=True)
+class MotionInitConfig:
+    """Switch and thresholds of the motion-aware initialisation (``splatlabel.train.motion``)."""
+
+    enabled: bool = False  # find moving LiDAR clusters and start them as moving Gaussians
+    voxel_size: float = 0.4  # m, occupancy voxels of the transient test (3x3x3-dilated)
+    far_frames: int = 6  # frames apart that would overlap a static point's voxel, not a mover's
+    free_angle: float = 0.01  # rad, a sweep's ray this close in direction tests a place
+    free_radius: float = 0.1  # m, ... and passing this close to it (grazing rays do not count)
+    free_margin: float = 0.5  # m, that ray must return at least this far beyond the place
+    min_free_frames: int = 2  # sweeps that must see through a candidate for it to be dynamic
+    ground_cell: float = 1.0  # m, cells of the ground height map (lowest point, 3x3-dilated)
+    ground_clearance: float = 0.3  # m, points this close above the ground are never dynamic
+    cluster_radius: float = 1.0  # m, dynamic points this close join one cluster
+    min_cluster_points: int = 15  # smaller clusters are ignored
+    max_speed: float = 4.0  # m per frame, largest centroid step linked into a track
+    max_skip: int = 1  # frames a track may miss between two of its clusters
+    min_track_frames: int = 4  # shorter tracks are ignored
+    min_speed: float = 0.2  # m per frame, slower tracks are left static
+    refine_step: float = 0.1  # first step of the velocity refinement, share of the speed
+    refine_tolerance: float = 0.002  # m per frame, the refinement stops below this step
+    refine_cap: float = 0.2  # m, point distances are capped here (parts seen in one frame only)
+    refine_max_points: int = 20_000  # points of a track the refinement aligns (evenly strided)
+    fit_degree: int = 1  # polynomial degree of the fitted path (≤ the model's poly_degree)
+    planar: bool = True  # fit horizontal motion only (a partial view's centroid drifts in z)
+    absorb_radius: float = 0.5  # m, candidates this close to the moved track cloud join it
+    mask_logit: float = 3.0  # initial mask logit of track Gaussians (M ≈ 0.95, open)
+    lifespan_margin: float = 1.0  # frames added on each side of the track's window
+
+
+def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Packed int64 voxel keys [P] of points [P, 3] (or integer voxel coords [P, 3])."""
+    cells = points if points.dtype.kind == "i" else np.floor(points / voxel_size).astype(np.int64)
+    c = cells + _KEY_OFFSET
+    return (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
+
+
+def above_ground(points: np.ndarray, config: MotionInitConfig) -> np.ndarray:
+    """bool [P]: points [P, 3] at least ``ground_clearance`` above the lowest point of their
+    3x3 block of ``ground_cell`` columns (the ground under movers is seen in other frames)."""
+    cells = np.floor(points[:, :2] / config.ground_cell).astype(np.int64)
+    flat = np.concatenate([cells, np.zeros((len(cells), 1), np.int64)], axis=1)
+    unique, inverse = np.unique(voxel_keys(flat, 1.0), return_inverse=True)
+    lowest = np.full(len(unique), np.inf)
+    np.minimum.at(lowest, inverse, points[:, 2])
+    ground = points[:, 2].astype(np.float64)
+    for dx, dy, dz in _NEIGHBOURHOOD:
+        if dz:
+            continue
+        k = voxel_keys(flat + np.array([dx, dy, 0]), 1.0)
+        at = np.clip(np.searchsorted(unique, k), 0, len(unique) - 1)
+        hit = unique[at] == k
+        ground[hit] = np.minimum(ground[hit], lowest[at[hit]])
+    return points[:, 2] - ground >= config.ground_clearance
+
+
+def transient_points(points: np.ndarray, frame: np.ndarray, config: MotionInitConfig
+                     ) -> np.ndarray:
+    """bool [P]: no point of a frame ≥ ``far_frames`` away in the point's 3x3x3 voxel block.
+
+    points [P, 3], frame int [P]. Per voxel the min/max frame is kept, then maxed over the block.
+    """
+    cells = np.floor(points / config.voxel_size).astype(np.int64)
+    keys = voxel_keys(cells, config.voxel_size)
+    unique, inverse = np.unique(keys, return_inverse=True)
+    lo = np.full(len(unique), np.iinfo(np.int64).max)
+    hi = np.full(len(unique), np.iinfo(np.int64).min)
+    np.minimum.at(lo, inverse, frame)
+    np.maximum.at(hi, inverse, frame)
+    first, last = frame.copy(), frame.copy()
+    for offset in _NEIGHBOURHOOD:
+        k = voxel_keys(cells + offset, config.voxel_size)
+        at = np.clip(np.searchsorted(unique, k), 0, len(unique) - 1)
+        hit = unique[at] == k
+        first[hit] = np.minimum(first[hit], lo[at[hit]])
+        last[hit] = np.maximum(last[hit], hi[at[hit]])
+    return (frame - first < config.far_frames) & (last - frame < config.far_frames)
+
+
+def seen_free_counts(points: np.ndarray, sweeps: list[np.ndarray], poses: np.ndarray,
+                     config: MotionInitConfig) -> np.ndarray:
+    """int [Q]: sweeps whose ray through each world point [Q, 3] returns ≥ free_margin beyond it
+    (the ray's direction within ``free_angle`` and its offset at the point within free_radius).
+
+    sweeps: F arrays [P_f, 3] in LiDAR coordinates; poses [F, 4, 4] LiDAR -> world.
+    """
+    counts = np.zeros(len(points), dtype=np.int64)
+    chord = 2.0 * math.sin(config.free_angle / 2.0)
+    for sweep, pose in zip(sweeps, poses, strict=True):
+        ranges = np.linalg.norm(sweep, axis=1)
+        ok = ranges > 0
+        if not ok.any() or not len(points):
+            continue
+        local = (points - pose[:3, 3]) @ pose[:3, :3]
+        dist = np.linalg.norm(local, axis=1)
+        gap, nearest = cKDTree(sweep[ok] / ranges[ok, None]).query(
+            local / np.maximum(dist, 1e-9)[:, None], distance_upper_bound=chord)
+        hit = np.isfinite(gap)
+        hit[hit] = gap[hit] * dist[hit] <= config.free_radius
+        counts[hit] += ranges[ok][nearest[hit]] > dist[hit] + config.free_margin
+    return counts
+
+
+def frame_clusters(points: np.ndarray, frame: np.ndarray, config: MotionInitConfig
+                   ) -> np.ndarray:
+    """Cluster label int [P] of dynamic points [P, 3] (frame int [P]); −1 = too small a cluster.
+
+    Points join when their ``cluster_radius`` cells of the same frame touch (26-neighbourhood
+    components of occupied cells: cost grows with cells, not with point pairs).
+    """
+    labels = np.full(len(points), -1, dtype=np.int64)
+    if not len(points):
+        return labels
+    cells = np.floor(points / config.cluster_radius).astype(np.int64)
+    lifted = np.concatenate([cells, frame[:, None] * _FRAME_CELL_GAP], axis=1)
+    unique, inverse = np.unique(lifted, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    pairs = cKDTree(unique).query_pairs(1.0, p=np.inf, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                       shape=(len(unique), len(unique)))
+    _, cell_component = connected_components(graph, directed=False)
+    components = cell_component[inverse]
+    sizes = np.bincount(components)
+    big = sizes[components] >= config.min_cluster_points
+    _, labels[big] = np.unique(components[big], return_inverse=True)
+    return labels
+
+
+def link_tracks(centroids: np.ndarray, frames: np.ndarray, config: MotionInitConfig
+                ) -> np.ndarray:
+    """Track id int [C] of clusters with centroids [C, 3] at frames int [C]; −1 = unlinked.
+
+    Frame by frame, each cluster continues the track whose constant-velocity prediction is nearest
+    within ``max_speed`` per frame (one cluster per track, ``max_skip`` frames may be missed).
+    """
+    track = np.full(len(centroids), -1, dtype=np.int64)
+    ends: list[list[int]] = []  # per track: its clusters in frame order
+    for f in np.unique(frames):
+        here = np.flatnonzero(frames == f)
+        candidates = []
+        for t, members in enumerate(ends):
+            last = members[-1]
+            skip = f - frames[last]
+            if not 1 <= skip <= config.max_skip + 1:
+                continue
+            step = (centroids[last] - centroids[members[-2]]) / (frames[last] - frames[
+                members[-2]]) if len(members) > 1 else 0.0
+            predicted = centroids[last] + step * skip
+            for c in here:
+                gap = float(np.linalg.norm(centroids[c] - predicted))
+                if gap <= config.max_speed * skip:
+                    candidates.append((gap, t, c))
+        used_tracks, used = set(), set()
+        for _, t, c in sorted(candidates):
+            if t not in used_tracks and c not in used:
+                used_tracks.add(t), used.add(c)
+                ends[t].append(c)
+                track[c] = t
+        for c in here:
+            if c not in used:
+                track[c] = len(ends)
+                ends.append([c])
+    return track
+
+
+def fit_path(centroids: np.ndarray, times: np.ndarray, tau: float, degree: int) -> np.ndarray:
+    """Least-squares path of centroids [T, 3] at times [T]: coefficients c [degree, 3] with
+    centroid(t) ≈ c₀ + Σ_k c_k (t − τ)^k (c₀ dropped); degree is capped at T − 1."""
+    degree = max(1, min(degree, len(times) - 1))
+    dt = times - tau
+    design = np.stack([dt ** k for k in range(degree + 1)], axis=1)  # [T, degree + 1]
+    solution, *_ = np.linalg.lstsq(design, centroids, rcond=None)
+    return solution[1:]
+
+
+def path_offset(path: np.ndarray, dt: np.ndarray | float) -> np.ndarray:
+    """Σ_k c_k dt^k for path [D, 3] and dt [...] -> [..., 3] (displacement from τ)."""
+    dt = np.asarray(dt, dtype=np.float64)
+    powers = np.stack([dt ** k for k in range(1, len(path) + 1)], axis=-1)  # [..., D]
+    return powers @ path
+
+
+def path_to_coeffs(path: np.ndarray, tau: float, poly_degree: int, fourier_degree: int
+                   ) -> np.ndarray:
+    """Kernel coefficients [B, 3] (see ``temporal``) with Δ(t) − Δ(τ) = Σ_k c_k (t − τ)^k.
+
+    path [D, 3], D ≤ poly_degree: (t − τ)^k = Σ_j C(k, j) t^j (−τ)^(k−j), constants cancel, so
+    α_j = Σ_{k ≥ j} c_k C(k, j) (−τ)^(k−j).
+    """
+    if len(path) > poly_degree:
+        raise ValueError(f"path degree {len(path)} exceeds the kernel's poly_degree {poly_degree}")
+    coeffs = np.zeros((poly_degree + 2 * fourier_degree, 3))
+    for j in range(1, len(path) + 1):
+        for k in range(j, len(path) + 1):
+            coeffs[j - 1] += path[k - 1] * math.comb(k, j) * (-tau) ** (k - j)
+    return coeffs
+
+
+def alignment_cost(points: np.ndarray, frame: np.ndarray, times: np.ndarray, tau: float,
+                   path: np.ndarray, cap: float) -> float:
+    """Mean distance (capped at ``cap``) of each frame's points [P, 3] (frame int [P]), moved
+    back along ``path`` [D, 3] to τ, to those of the next frame of the track moved likewise,
+    and back (symmetric chamfer)."""
+    back = points - path_offset(path, times[frame] - tau)
+    present = np.unique(frame)
+    total, count = 0.0, 0
+    for f, g in zip(present[:-1], present[1:], strict=True):
+        for a, b in ((f, g), (g, f)):
+            dist, _ = cKDTree(back[frame == b]).query(back[frame == a], distance_upper_bound=cap)
+            total += float(np.minimum(dist, cap).sum())
+            count += len(dist)
+    return total / max(count, 1)
+
+
+def refine_velocity(points: np.ndarray, frame: np.ndarray, times: np.ndarray, track: Track,
+                    config: MotionInitConfig) -> np.ndarray:
+    """The track's path [D, 3] with its horizontal velocity refined by a pattern search that
+    aligns consecutive frames' points (centroids of partial views drift as the view changes).
+
+    points [P, 3], frame int [P]: the track's points (at most ``refine_max_points`` of them are
+    used, evenly strided: the order is frame-major, so every frame keeps its share). Steps start
+    at ``refine_step`` of the speed and halve down to ``refine_tolerance`` (both per frame; m).
+    """
+    frame_dt = float(np.median(np.diff(times)))
+    stride = -(-len(points) // config.refine_max_points)  # ceil
+    points, frame = points[::stride], frame[::stride]
+    path = track.path.copy()
+    step = config.refine_step * max(float(np.linalg.norm(path[0, :2])), 1e-6)
+    cost = alignment_cost(points, frame, times, track.tau, path, config.refine_cap)
+    while step * frame_dt >= config.refine_tolerance:
+        best = None
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            trial = path.copy()
+            trial[0, :2] += np.array([dx, dy]) * step
+            c = alignment_cost(points, frame, times, track.tau, trial, config.refine_cap)
+            if c < cost and (best is None or c < best[0]):
+                best = (c, trial)
+        if best is None:
+            step /= 2.0
+        else:
+            cost, path = best
+    return path
+
+
+@dataclass
+class Track:
+    """One moving cluster track found in the chunk's LiDAR."""
+
+    frames: np.ndarray  # int [T] frames of its clusters
+    centroids: np.ndarray  # float [T, 3] cluster centroids (world m)
+    ref_frame: int  # frame its Gaussians are initialised at (the track's middle frame)
+    tau: float  # normalised time of ref_frame
+    path: np.ndarray  # float [D, 3] fitted path coefficients around tau (see fit_path)
+
+
+def fit_tracks(points: np.ndarray, frame: np.ndarray, labels: np.ndarray, times: np.ndarray,
+               config: MotionInitConfig) -> tuple[list[Track], np.ndarray]:
+    """Tracks of clustered dynamic points [P, 3] (frame int [P], cluster labels [P], times [F]),
+    and the track index int [P] of every point (−1 = none); slow or short tracks dropped."""
+    n = int(labels.max()) + 1 if len(labels) else 0
+    centroids = np.stack([points[labels == c].mean(0) for c in range(n)]) if n else np.zeros((0, 3))
+    cluster_frame = np.array([frame[labels == c][0] for c in range(n)], dtype=np.int64)
+    track_of = link_tracks(centroids, cluster_frame, config)
+    frame_dt = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
+    tracks, point_track = [], np.full(len(points), -1, dtype=np.int64)
+    for t in np.unique(track_of):
+        members = np.flatnonzero(track_of == t)
+        if len(members) < config.min_track_frames:
+            continue
+        ref = members[len(members) // 2]  # the middle frame: the path is extrapolated least
+        tau = float(times[cluster_frame[ref]])
+        path = fit_path(centroids[members], times[cluster_frame[members]], tau, config.fit_degree)
+        if config.planar:
+            path[:, 2] = 0.0
+        own = np.isin(labels, members)
+        draft = Track(cluster_frame[members], centroids[members], int(cluster_frame[ref]), tau,
+                      path)
+        if np.linalg.norm(path[0]) * frame_dt < config.min_speed:
+            continue
+        if config.refine_step > 0:
+            draft.path = refine_velocity(points[own], frame[own], times, draft, config)
+        point_track[own] = len(tracks)
+        tracks.append(draft)
+    return tracks, point_track
+
+
+def to_reference(points: np.ndarray, frame: np.ndarray, track: Track, times: np.ndarray
+                 ) -> np.ndarray:
+    """Points [P, 3] seen at frames int [P], moved back along the track's path to its τ."""
+    return points - path_offset(track.path, times[frame] - track.tau)
+
+
+def absorb_trail(cloud: np.ndarray, track: Track, points: np.ndarray, frame: np.ndarray,
+                 times: np.ndarray, config: MotionInitConfig) -> np.ndarray:
+    """bool [Q]: candidate points [Q, 3] (frames int [Q]) within ``absorb_radius`` of the track's
+    reference cloud [V, 3] moved along its path to their frame (frames within ``far_frames`` of
+    the track's span only, so that the fitted path is not extrapolated far)."""
+    hit = np.zeros(len(points), dtype=bool)
+    if not len(cloud) or not len(points):
+        return hit
+    tree = cKDTree(cloud)
+    near = (frame >= track.frames.min() - config.far_frames) & \
+        (frame <= track.frames.max() + config.far_frames)
+    back = to_reference(points[near], frame[near], track, times)
+    dist, _ = tree.query(back, distance_upper_bound=config.absorb_radius)
+    hit[np.flatnonzero(near)[np.isfinite(dist)]] = True
+    return hit
+
+
+def find_moving(points: np.ndarray, frame: np.ndarray, sweeps: list[np.ndarray],
+                poses: np.ndarray, times: np.ndarray, config: MotionInitConfig
+                ) -> tuple[list[Track], list[np.ndarray]]:
+    """Moving tracks in accumulated world points [P, 3] (frame int [P]) and, per track, the
+    indices int [M] of its points (detected and absorbed trail).
+
+    sweeps: F arrays [P_f, 3] LiDAR coordinates, poses [F, 4, 4] LiDAR -> world, times [F].
+    """
+    elevated = np.flatnonzero(above_ground(points, config))  # the ground would fill blocks
+    candidates = elevated[transient_points(points[elevated], frame[elevated], config)]
+    free = seen_free_counts(points[candidates], sweeps, poses, config)
+    dynamic = candidates[free >= config.min_free_frames]
+    labels = frame_clusters(points[dynamic], frame[dynamic], config)
+    tracks, point_track = fit_tracks(points[dynamic], frame[dynamic], labels, times, config)
+    taken = np.zeros(len(points), dtype=bool)
+    members = []
+    order = np.argsort(-np.bincount(point_track[point_track >= 0], minlength=len(tracks)),
+                       kind="stable")
+    kept = []
+    for k in order:
+        track = tracks[k]
+        own = dynamic[point_track == k]
+        own = own[~taken[own]]  # a fragment of a bigger track was absorbed by it
+        if len(own) < config.min_cluster_points * config.min_track_frames:
+            continue
+        cloud = to_reference(points[own], frame[own], track, times)
+        free_candidates = candidates[~taken[candidates]]
+        extra = free_candidates[absorb_trail(cloud, track, points[free_candidates],
+                                             frame[free_candidates], times, config)]
+        own = np.union1d(own, extra)
+        taken[own] = True
+        members.append(own)
+        kept.append(track)
+    return kept, members
+
+
+def window_half_width(track: Track, frames: np.ndarray, times: np.ndarray,
+                      config: MotionInitConfig) -> float:
+    """Half-width (normalised time) of a window around τ covering frames int [M] of the track's
+    points plus ``lifespan_margin`` frames on each side."""
+    frame_dt = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
+    span = np.abs(times[frames] - track.tau).max() if len(frames) else 0.0
+    return float(span + config.lifespan_margin * frame_dt)

@@ -78,6 +78,14 @@ class LidarGaussians:
     def __len__(self) -> int:
         return int(self.means.shape[0])
 
+    def subset(self, keep: np.ndarray) -> LidarGaussians:
+        """These Gaussians restricted to keep (bool [N] or indices), without recomputing them."""
+        part = object.__new__(LidarGaussians)
+        for name in ("means", "rotations", "scales", "opacities", "sem_probs", "quadric",
+                     "means32"):
+            setattr(part, name, getattr(self, name)[keep])
+        return part
+
     def mahalanobis_sq(self, gaussian: np.ndarray, points: np.ndarray) -> np.ndarray:
         """float32 [P]: squared Mahalanobis distance of points [P, 3] to Gaussians gaussian [P]."""
         d = np.asarray(points, dtype=np.float32) - self.means32[gaussian]
@@ -310,8 +318,8 @@ def occupancy_grid(state: GaussianFrameState, pose: np.ndarray, config: ExtractC
     occupied = occupied_voxels(gaussians, grid, cfg)
     labels = np.zeros(grid.dims, dtype=np.uint16)
     informed = informative_rows(state, rows, config.min_semantic_certainty)
-    field_gaussians = gaussians if informed.size == rows.size else LidarGaussians(
-        state, pose, min_scale, informed)
+    field_gaussians = (gaussians if informed.size == rows.size
+                       else gaussians.subset(np.isin(rows, informed)))
     classes = voxel_classes(field_gaussians, grid, occupied, cfg)
     labels[occupied] = index_to_raw(classes).astype(np.uint16)
     if points_lidar is None:

@@ -30,10 +30,10 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from splatlabel.data.grid import pack_voxel_keys
+
 # 27 voxel offsets of a 3x3x3 neighbourhood.
 _NEIGHBOURHOOD = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
-# Voxel coordinates are packed into one int64 key (21 bits per axis) with this offset.
-_KEY_OFFSET = 1 << 20
 # Cells of consecutive frames lie this many cells apart on the lifted frame axis (> 1: no touch).
 _FRAME_CELL_GAP = 4
 
@@ -68,11 +68,13 @@ class MotionInitConfig:
     lifespan_margin: float = 1.0  # frames added on each side of the track's window
 
 
-def voxel_keys(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """Packed int64 voxel keys [P] of points [P, 3] (or integer voxel coords [P, 3])."""
-    cells = points if points.dtype.kind == "i" else np.floor(points / voxel_size).astype(np.int64)
-    c = cells + _KEY_OFFSET
-    return (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
+def neighbour_cells(unique: np.ndarray, cells: np.ndarray, offsets: np.ndarray):
+    """Per offset [3] of offsets [O, 3]: (hit bool [P], at int [P]) — whether each integer cell
+    [P, 3] + offset is among the sorted voxel keys unique [U] (``pack_voxel_keys``), and where."""
+    for offset in offsets:
+        keys = pack_voxel_keys(cells + offset)
+        at = np.clip(np.searchsorted(unique, keys), 0, len(unique) - 1)
+        yield unique[at] == keys, at
 
 
 def above_ground(points: np.ndarray, config: MotionInitConfig) -> np.ndarray:
@@ -80,16 +82,12 @@ def above_ground(points: np.ndarray, config: MotionInitConfig) -> np.ndarray:
     3x3 block of ``ground_cell`` columns (the ground under movers is seen in other frames)."""
     cells = np.floor(points[:, :2] / config.ground_cell).astype(np.int64)
     flat = np.concatenate([cells, np.zeros((len(cells), 1), np.int64)], axis=1)
-    unique, inverse = np.unique(voxel_keys(flat, 1.0), return_inverse=True)
+    unique, inverse = np.unique(pack_voxel_keys(flat), return_inverse=True)
     lowest = np.full(len(unique), np.inf)
     np.minimum.at(lowest, inverse, points[:, 2])
     ground = points[:, 2].astype(np.float64)
-    for dx, dy, dz in _NEIGHBOURHOOD:
-        if dz:
-            continue
-        k = voxel_keys(flat + np.array([dx, dy, 0]), 1.0)
-        at = np.clip(np.searchsorted(unique, k), 0, len(unique) - 1)
-        hit = unique[at] == k
+    columns = _NEIGHBOURHOOD[_NEIGHBOURHOOD[:, 2] == 0]
+    for hit, at in neighbour_cells(unique, flat, columns):
         ground[hit] = np.minimum(ground[hit], lowest[at[hit]])
     return points[:, 2] - ground >= config.ground_clearance
 
@@ -101,20 +99,21 @@ def transient_points(points: np.ndarray, frame: np.ndarray, config: MotionInitCo
     points [P, 3], frame int [P]. Per voxel the min/max frame is kept, then maxed over the block.
     """
     cells = np.floor(points / config.voxel_size).astype(np.int64)
-    keys = voxel_keys(cells, config.voxel_size)
-    unique, inverse = np.unique(keys, return_inverse=True)
+    unique, inverse = np.unique(pack_voxel_keys(cells), return_inverse=True)
     lo = np.full(len(unique), np.iinfo(np.int64).max)
     hi = np.full(len(unique), np.iinfo(np.int64).min)
     np.minimum.at(lo, inverse, frame)
     np.maximum.at(hi, inverse, frame)
     first, last = frame.copy(), frame.copy()
-    for offset in _NEIGHBOURHOOD:
-        k = voxel_keys(cells + offset, config.voxel_size)
-        at = np.clip(np.searchsorted(unique, k), 0, len(unique) - 1)
-        hit = unique[at] == k
+    for hit, at in neighbour_cells(unique, cells, _NEIGHBOURHOOD):
         first[hit] = np.minimum(first[hit], lo[at[hit]])
         last[hit] = np.maximum(last[hit], hi[at[hit]])
     return (frame - first < config.far_frames) & (last - frame < config.far_frames)
+
+
+def frame_step(times: np.ndarray) -> float:
+    """Median normalised time between consecutive frames of times [F] (1 for a single frame)."""
+    return float(np.median(np.diff(times))) if len(times) > 1 else 1.0
 
 
 def seen_free_counts(points: np.ndarray, sweeps: list[np.ndarray], poses: np.ndarray,
@@ -261,7 +260,7 @@ def refine_velocity(points: np.ndarray, frame: np.ndarray, times: np.ndarray, tr
     used, evenly strided: the order is frame-major, so every frame keeps its share). Steps start
     at ``refine_step`` of the speed and halve down to ``refine_tolerance`` (both per frame; m).
     """
-    frame_dt = float(np.median(np.diff(times)))
+    frame_dt = frame_step(times)
     stride = -(-len(points) // config.refine_max_points)  # ceil
     points, frame = points[::stride], frame[::stride]
     path = track.path.copy()
@@ -301,7 +300,7 @@ def fit_tracks(points: np.ndarray, frame: np.ndarray, labels: np.ndarray, times:
     centroids = np.stack([points[labels == c].mean(0) for c in range(n)]) if n else np.zeros((0, 3))
     cluster_frame = np.array([frame[labels == c][0] for c in range(n)], dtype=np.int64)
     track_of = link_tracks(centroids, cluster_frame, config)
-    frame_dt = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
+    frame_dt = frame_step(times)
     tracks, point_track = [], np.full(len(points), -1, dtype=np.int64)
     for t in np.unique(track_of):
         members = np.flatnonzero(track_of == t)
@@ -387,6 +386,6 @@ def window_half_width(track: Track, frames: np.ndarray, times: np.ndarray,
                       config: MotionInitConfig) -> float:
     """Half-width (normalised time) of a window around τ covering frames int [M] of the track's
     points plus ``lifespan_margin`` frames on each side."""
-    frame_dt = float(np.median(np.diff(times))) if len(times) > 1 else 1.0
+    frame_dt = frame_step(times)
     span = np.abs(times[frames] - track.tau).max() if len(frames) else 0.0
     return float(span + config.lifespan_margin * frame_dt)

@@ -17,6 +17,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout or working dir
 
 from pipeline.config import (  # noqa: E402
+    OCCUPANCY_GEOMETRIES,
     OUTPUT_KINDS,
     SEMANTIC_SOURCES,
     TRAIN_ABLATIONS,
@@ -92,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also write per-point class probabilities (Parquet)")
     ex.add_argument("--no-geometry-filter", action="store_true",
                     help="keep Gaussians without LiDAR support (the paper's ablation)")
+    ex.add_argument("--occupancy-geometry", choices=OCCUPANCY_GEOMETRIES, default="lidar",
+                    help="occupied voxels: the chunk's LiDAR returns the 4D model keeps at the "
+                    "frame's time (lidar, default) or voxel centres inside Gaussians (gaussians)")
     ex.add_argument("--no-evaluate", action="store_true", help="skip evaluation against GT")
     run = p.add_argument_group("running")
     run.add_argument("--force", action="store_true", help="recompute every stage")
@@ -124,7 +128,8 @@ def job_config(args: argparse.Namespace, sequence: str) -> JobConfig:
         extract=ExtractConfig(outputs=args.outputs, voxel_size=args.voxel_size,
                               frames_per_batch=args.frames_per_batch,
                               keep_probabilities=args.keep_probabilities,
-                              geometry_filter=not args.no_geometry_filter),
+                              geometry_filter=not args.no_geometry_filter,
+                              occupancy_geometry=args.occupancy_geometry),
         cluster=ClusterConfig(address=args.address, num_cpus=args.num_cpus,
                               train_gpus=args.train_gpus, max_retries=args.max_retries),
         evaluate=not args.no_evaluate, force=args.force, only_chunks=args.only_chunks)

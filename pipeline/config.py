@@ -12,6 +12,7 @@ from splatlabel.errors import ConfigError
 
 SEMANTIC_SOURCES = ("sam3", "oracle", "parquet")  # names splatlabel.semantics.get_source knows
 OUTPUT_KINDS = ("points", "occupancy")  # what the extract stage can write
+OCCUPANCY_GEOMETRIES = ("lidar", "gaussians")  # splatlabel.extract OccupancyConfig.geometry
 TRAIN_PRESETS = ("tiny", "small", "default")  # names of splatlabel.train.PRESETS the CLI offers
 # The paper's training ablations: field names of splatlabel.train.config.AblationConfig.
 TRAIN_ABLATIONS = ("hard_labels", "no_virtual_depth", "no_gated_mask", "no_coupled_lifespan")
@@ -56,6 +57,12 @@ class ExtractConfig:
     frames_per_batch: int = 8  # frames per extract task (tasks of one chunk run in parallel)
     keep_probabilities: bool = False  # also write per-point probabilities as Parquet
     geometry_filter: bool = True  # False = the paper's "- geometry filter" ablation
+    occupancy_geometry: str = "lidar"  # "lidar" (chunk LiDAR kept by the model) or "gaussians"
+
+    def __post_init__(self) -> None:
+        if self.occupancy_geometry not in OCCUPANCY_GEOMETRIES:
+            raise ConfigError(f"occupancy_geometry must be one of {OCCUPANCY_GEOMETRIES}, "
+                              f"got {self.occupancy_geometry!r}")
 
 
 @dataclass(frozen=True)

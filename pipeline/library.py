@@ -144,26 +144,32 @@ def extract_config(ctx: StageContext):
 
     from splatlabel.extract import DEFAULT, with_voxel_size
 
-    config = with_voxel_size(DEFAULT, ctx.config.extract.voxel_size)
-    points = dataclasses.replace(config.points, keep_probs=ctx.config.extract.keep_probabilities)
-    return dataclasses.replace(config, points=points,
-                               geometry_filter=ctx.config.extract.geometry_filter)
+    settings = ctx.config.extract
+    config = with_voxel_size(DEFAULT, settings.voxel_size)
+    points = dataclasses.replace(config.points, keep_probs=settings.keep_probabilities)
+    occupancy = dataclasses.replace(config.occupancy, geometry=settings.occupancy_geometry)
+    return dataclasses.replace(config, points=points, occupancy=occupancy,
+                               geometry_filter=settings.geometry_filter)
 
 
 def chunk_part(ctx: StageContext, seq, info: dict[str, int], inputs: dict, config):
-    """One trained chunk for extraction: its model's state_at and its accumulated-LiDAR support."""
-    from splatlabel.extract import ChunkPart, accumulate_lidar, build_support
+    """One trained chunk for extraction: its model's state_at, its accumulated-LiDAR support and,
+    for LiDAR-based occupancy, its returns tagged with their Gaussians."""
+    from splatlabel.extract import ChunkPart, carried_lidar, support_from_scans
     from splatlabel.model import load_parquet
 
     chunk = library_chunk(seq, info)
     manifest = inputs[f"train/{info['index']:03d}"]
     model = load_parquet(ctx.fetch(next(r for r in manifest.files if r.endswith(GAUSSIANS_FILE))))
-    support = None
-    if config.geometry_filter:
-        frames = range(chunk.start, chunk.stop)
-        points = accumulate_lidar([seq.scan(i) for i in frames], seq.poses[chunk.start:chunk.stop])
-        support = build_support(points, config.filter)
-    return ChunkPart(chunk, model.state_at, support)
+    frames = range(chunk.start, chunk.stop)
+    scans = [seq.scan(i) for i in frames]
+    poses = seq.poses[chunk.start:chunk.stop]
+    support = support_from_scans(scans, poses, config.filter) if config.geometry_filter else None
+    lidar = None
+    if "occupancy" in ctx.config.extract.outputs and config.occupancy.geometry == "lidar":
+        times = [chunk.normalised_time(i) for i in frames]
+        lidar = carried_lidar(model.state_at, times, list(frames), scans, poses, config, support)
+    return ChunkPart(chunk, model.state_at, support, lidar)
 
 
 def label_frames_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:

@@ -152,6 +152,31 @@ def test_gaussians_with_uniform_semantics_do_not_vote_while_informed_ones_exist(
     assert np.isfinite(confidence_u).all() and raw_u.shape == (3,)
 
 
+def test_points_whose_near_gaussians_no_camera_saw_get_low_confidence():
+    # A road nobody saw (uniform Gaussians around x = 2) next to a seen building (x <= 0.5): a
+    # point on that road takes the building's class (the nearest informed voters, 1.5 m away)
+    # but the uninformed Gaussians around it own most of the vote weight, so it is unsure.
+    blob = box_cloud(np.array([-0.5, -0.5, -0.5]), np.array([0.5, 0.5, 0.5]), 0.2)
+    building = gaussian_set(blob, BUILDING)
+    road = blob + np.array([2.0, 0.0, 0.0], np.float32)
+    state = concatenate_states(building, uninformed(gaussian_set(road, ROAD)))
+    points = np.array([[2.0, 0.0, 0.0], [-0.2, 0.0, 0.0]])
+    raw, confidence, _ = label_points(state, points, np.eye(4), DEFAULT)
+    off = replace(DEFAULT, points=replace(DEFAULT.points, informed_share=False))
+    raw_off, confidence_off, _ = label_points(state, points, np.eye(4), off)
+    assert raw.tolist() == raw_off.tolist() == [BUILDING_RAW] * 2  # labels never change
+    low = DEFAULT.points.low_band
+    assert low <= confidence[0] < low + 0.2 * (1 - low) < confidence_off[0]
+    assert confidence[1] == pytest.approx(confidence_off[1])  # seen point: share 1
+    from splatlabel.extract.knn import StaticTreeCache
+
+    cache = StaticTreeCache(DEFAULT.points)
+    for _ in range(2):  # the usable set has its own cached tree: no rebuild on frame 2
+        cached = label_points(state, points, np.eye(4), DEFAULT, cache=cache)
+        np.testing.assert_allclose(cached[1], confidence, atol=1e-6)
+    assert (cache.builds, cache.sibling("usable").builds) == (1, 1)
+
+
 def test_normalised_certainty_is_one_for_one_hot_and_zero_for_uniform():
     probs = np.stack([np.eye(NUM_CLASSES)[3], np.full(NUM_CLASSES, 1 / NUM_CLASSES)])
     np.testing.assert_allclose(normalised_certainty(probs), [1.0, 0.0], atol=1e-6)

@@ -31,6 +31,20 @@ def test_geometry_filter_switch_reaches_extraction():
     assert on.geometry_filter and not off.geometry_filter
 
 
+def test_occupancy_geometry_reaches_extraction_and_only_its_hash():
+    from pipeline.config import OCCUPANCY_GEOMETRIES
+    from splatlabel.extract.config import OCCUPANCY_GEOMETRIES as LIBRARY_GEOMETRIES
+
+    assert OCCUPANCY_GEOMETRIES == LIBRARY_GEOMETRIES  # the job's list must not drift
+    ellipsoids = job(extract=ExtractConfig(occupancy_geometry="gaussians"))
+    assert extract_config(SimpleNamespace(config=ellipsoids)).occupancy.geometry == "gaussians"
+    assert extract_config(SimpleNamespace(config=job())).occupancy.geometry == "lidar"
+    assert stage_config_hash(job(), "extract") != stage_config_hash(ellipsoids, "extract")
+    assert stage_config_hash(job(), "train") == stage_config_hash(ellipsoids, "train")
+    with pytest.raises(ConfigError, match="occupancy_geometry"):
+        ExtractConfig(occupancy_geometry="voxels")
+
+
 def test_ablations_change_only_their_stage_hash():
     base, ablated = job(), job(training=TrainingConfig(ablations=("no_virtual_depth",)))
     assert stage_config_hash(base, "train") != stage_config_hash(ablated, "train")

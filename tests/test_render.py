@@ -133,8 +133,10 @@ def test_depth_only_render():
     scene["features"] = scene["features"][:, :0]
     depth_only = render(scene, K, viewmat)
     assert depth_only.features.shape == (HEIGHT, WIDTH, 0)
-    assert torch.equal(depth_only.depth, full.depth)
-    assert torch.equal(depth_only.alpha, full.alpha)
+    # The same compositing; only the width of the vectorised blend differs, which may change
+    # float64 rounding on some CPUs (1.8e-15 seen), never more.
+    assert (depth_only.depth - full.depth).abs().max() <= 1e-12
+    assert (depth_only.alpha - full.alpha).abs().max() <= 1e-12
 
 
 def test_radii_and_visibility():

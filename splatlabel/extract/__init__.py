@@ -1,10 +1,13 @@
 """Label extraction from fitted Gaussians: geometry filter, point labels with confidence,
 semantic occupancy at any voxel size, chunk stitching and the evaluator's output files."""
 
+from splatlabel.extract.carry import CarriedLidar, carried_lidar, lidar_at
 from splatlabel.extract.config import (
     DEFAULT,
+    GAUSSIAN_OCCUPANCY,
     NO_GEOMETRY_FILTER,
     PRESETS,
+    CarryConfig,
     ExtractConfig,
     GeometryFilterConfig,
     OccupancyConfig,
@@ -34,6 +37,7 @@ from splatlabel.extract.stitch import (
 from splatlabel.extract.writers import read_voxels, write_points, write_voxels
 
 __all__ = [
+    "CarriedLidar", "carried_lidar", "lidar_at", "CarryConfig", "GAUSSIAN_OCCUPANCY",
     "DEFAULT", "NO_GEOMETRY_FILTER", "PRESETS", "ExtractConfig", "GeometryFilterConfig",
     "OccupancyConfig", "PointLabelConfig", "StitchConfig", "preset", "with_voxel_size",
     "FrameJob", "FrameSummary", "extract_frames", "frame_jobs", "LidarSupport",

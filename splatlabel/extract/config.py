@@ -33,14 +33,30 @@ class PointLabelConfig:
     workers: int = 2  # threads the KD-tree query may use
     crop_margin: float = 1.0  # metres beyond the scan's bounding box still indexed
     keep_probs: bool = False  # also return / write the voted per-point distribution [N, K]
+    informed_share: bool = True  # confidence x the informed Gaussians' share of the vote weight
+    # among all usable ones: a point whose nearest Gaussians no camera saw gets low confidence
     static_mask_threshold: float = 0.5  # motion mask below this: static, tree kept across frames
     static_tolerance: float = 1e-3  # metres a static centre may move before its tree is rebuilt
 
 
 @dataclass(frozen=True)
-class OccupancyConfig:
-    """Semantic occupancy: voxels whose centre lies inside an alive, filtered Gaussian."""
+class CarryConfig:
+    """The chunk's LiDAR returns kept at another frame's time (`splatlabel.extract.carry`)."""
 
+    still_tolerance: float = 0.1  # metres an owning Gaussian may move and its returns still count
+    carry_moving: bool = False  # returns of moved owners travel with them (False: dropped)
+    stride: int = 1  # every stride-th return of each sweep is kept (memory of long chunks)
+
+
+OCCUPANCY_GEOMETRIES = ("lidar", "gaussians")
+
+
+@dataclass(frozen=True)
+class OccupancyConfig:
+    """Semantic occupancy: which voxels are occupied, and their class from the Gaussians."""
+
+    geometry: str = "lidar"  # "lidar": voxels holding the chunk's returns kept at the frame's
+    # time (needs the chunk's CarriedLidar, else falls back); "gaussians": centres inside Gaussians
     grid: VoxelGrid = SSC_GRID  # grid in the frame's LiDAR coordinates (default SSC 256x256x32)
     mahalanobis: float = 2.0  # a centre within this Mahalanobis distance of a Gaussian is inside
     min_opacity: float = 0.05  # Gaussians fainter than this (base x existence) occupy nothing
@@ -75,6 +91,7 @@ class ExtractConfig:
     filter: GeometryFilterConfig = field(default_factory=GeometryFilterConfig)  # filter settings
     points: PointLabelConfig = field(default_factory=PointLabelConfig)  # point-label settings
     occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)  # occupancy settings
+    carry: CarryConfig = field(default_factory=CarryConfig)  # LiDAR kept across the chunk's frames
     stitch: StitchConfig = field(default_factory=StitchConfig)  # chunk-overlap settings
     write_parquet: bool = True  # also write Parquet tables beside the SemanticKITTI files
 
@@ -99,6 +116,11 @@ def validate(config: ExtractConfig) -> None:
             f"points.backend must be 'scipy' or 'open3d', got {config.points.backend!r}")
     if config.occupancy.mahalanobis <= 0 or config.occupancy.min_reach_voxels <= 0:
         raise ConfigError("occupancy.mahalanobis and occupancy.min_reach_voxels must be > 0")
+    if config.occupancy.geometry not in OCCUPANCY_GEOMETRIES:
+        raise ConfigError(f"occupancy.geometry must be one of {OCCUPANCY_GEOMETRIES}, "
+                          f"got {config.occupancy.geometry!r}")
+    if config.carry.still_tolerance < 0 or config.carry.stride < 1:
+        raise ConfigError(f"invalid carry settings {config.carry}")
     if config.filter.voxel_size <= 0 or config.filter.min_points < 1 or config.filter.dilation < 0:
         raise ConfigError(f"invalid geometry filter settings {config.filter}")
     if config.stitch.mode not in ("central", "blend"):
@@ -114,11 +136,13 @@ def with_voxel_size(config: ExtractConfig, voxel_size: float) -> ExtractConfig:
 # Named presets.
 DEFAULT = ExtractConfig()
 NO_GEOMETRY_FILTER = replace(DEFAULT, geometry_filter=False)  # the paper's "- Geometry Filtering"
+GAUSSIAN_OCCUPANCY = replace(DEFAULT, occupancy=OccupancyConfig(geometry="gaussians"))
 CENTRAL_STITCH = replace(DEFAULT, stitch=StitchConfig(mode="central"))
 PRESETS: dict[str, ExtractConfig] = {
     "default": DEFAULT,
     "no_geometry_filter": NO_GEOMETRY_FILTER,
     "central_stitch": CENTRAL_STITCH,
+    "gaussian_occupancy": GAUSSIAN_OCCUPANCY,
 }
 
 

@@ -88,9 +88,11 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
         occupied = -1
         if occupancy:
             grid = config.occupancy.grid
+            surface = getattr(states, "surface", None)  # StitchedStates with chunk LiDAR
             labels, invalid = occupancy_grid(state, job.pose, config, grid,
                                              points_lidar=job.points, support=support,
-                                             extra_scans=job.extra_scans)
+                                             extra_scans=job.extra_scans,
+                                             surface_world=surface(job.index) if surface else None)
             write_voxels(out_dir, job.frame_id, labels, invalid, grid, config.write_parquet)
             occupied = int(np.count_nonzero(labels))
         summaries.append(FrameSummary(job.frame_id, num, mean_conf, low, occupied,

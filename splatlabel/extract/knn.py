@@ -106,6 +106,14 @@ class StaticTreeCache:
         self._index: KnnIndex | None = None
         self.builds = 0  # trees built (for tests and benchmarks)
         self.reuses = 0  # frames that reused the cached tree
+        self._siblings: dict[str, StaticTreeCache] = {}
+
+    def sibling(self, name: str) -> StaticTreeCache:
+        """A cache of its own for another set of Gaussians queried every frame (e.g. all usable
+        ones beside the informed ones), so the two sets do not evict each other's tree."""
+        if name not in self._siblings:
+            self._siblings[name] = StaticTreeCache(self.cfg)
+        return self._siblings[name]
 
     def index_for(self, static_means: np.ndarray) -> tuple[KnnIndex, bool]:
         """(KD-tree over static_means [S, 3] (S >= 1), the cached one when still valid; whether

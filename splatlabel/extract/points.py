@@ -9,9 +9,14 @@ The label is the argmax of the voted distribution p and its certainty is c = 1 �
 
 Confidence bands (what the evaluator ranks by):
 
-* a point with voters in the radius gets ``low_band + (1 − low_band) · c``, in [low_band, 1];
+* a point with voters in the radius gets ``low_band + (1 − low_band) · c · s``, in [low_band, 1],
+  where s is the informed share (`PointLabelConfig.informed_share`, else s = 1): the vote weight
+  of informed Gaussians among the k nearest usable ones, informed or not;
 * Gaussians whose semantics are still uniform (no camera saw them) do not vote while informed
-  ones exist (`ExtractConfig.min_semantic_certainty`);
+  ones exist (`ExtractConfig.min_semantic_certainty`). They still count in s: a road point
+  behind the start of the drive, whose own Gaussians no camera saw, took the class of a parked
+  car 1.4 m away with full confidence before (urban chunk: AUGRC 32.71 → 32.03, mIoU at 47.32 %
+  recall 39.9 → 43.2);
 * a point with no Gaussian in the radius is never dropped: it takes the nearest Gaussian's
   distribution and gets ``low_band · c · radius / (d + ε)`` (d = distance to that Gaussian),
   strictly below low_band, so such points are always the last accepted.
@@ -51,6 +56,17 @@ def normalised_certainty(probs: np.ndarray) -> np.ndarray:
     return np.clip(1.0 - entropy / np.log(num_classes), 0.0, 1.0).astype(np.float32)
 
 
+def neighbour_weights(dist: np.ndarray, ids: np.ndarray, eps: float,
+                      voter_weights: np.ndarray | None = None) -> np.ndarray:
+    """float32 [N, k]: 1 / (d + eps) of each neighbour (dist, ids [N, k]; 0 where missing),
+    times voter_weights [M] of its row when given."""
+    found = np.isfinite(dist)
+    weights = np.where(found, 1.0 / (np.where(found, dist, 0.0) + eps), 0.0).astype(np.float32)
+    if voter_weights is not None:
+        weights *= np.asarray(voter_weights, dtype=np.float32)[np.where(found, ids, 0)]
+    return weights
+
+
 def vote(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
          voter_weights: np.ndarray | None = None) -> np.ndarray:
     """float32 [N, K] inverse-distance weighted mean of sem_probs [M, K] over neighbours.
@@ -58,11 +74,8 @@ def vote(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
     dist, ids: [N, k] neighbour distances (inf where missing) and rows of sem_probs. Rows with no
     neighbour are 0. voter_weights [M] (e.g. opacities) multiply each neighbour's weight.
     """
-    found = np.isfinite(dist)
-    weights = np.where(found, 1.0 / (np.where(found, dist, 0.0) + eps), 0.0).astype(np.float32)
-    rows = np.where(found, ids, 0)
-    if voter_weights is not None:
-        weights *= np.asarray(voter_weights, dtype=np.float32)[rows]
+    weights = neighbour_weights(dist, ids, eps, voter_weights)
+    rows = np.where(np.isfinite(dist), ids, 0)
     acc = np.zeros((dist.shape[0], sem_probs.shape[1]), dtype=np.float32)
     for j in range(dist.shape[1]):
         acc += weights[:, j:j + 1] * sem_probs[rows[:, j]]
@@ -124,17 +137,36 @@ def neighbours(state: GaussianFrameState, rows: np.ndarray, points_world: np.nda
     return dist, ids, [index for index in (static, moving) if index is not None]
 
 
+def informed_share(state: GaussianFrameState, usable: np.ndarray, informed: np.ndarray,
+                   points_world: np.ndarray, cfg: PointLabelConfig,
+                   cache: StaticTreeCache | None) -> np.ndarray:
+    """float32 [N]: the vote weight of informed rows among each point's k nearest usable rows
+    (usable [M] ⊇ informed); 1 where no usable Gaussian lies in the radius."""
+    dist, ids, _ = neighbours(state, usable, points_world, cfg,
+                              None if cache is None else cache.sibling("usable"))
+    weights = neighbour_weights(dist, ids, cfg.distance_epsilon,
+                                state.opacities if cfg.opacity_weighted else None)
+    is_informed = np.zeros(len(state.means), dtype=bool)
+    is_informed[informed] = True
+    total = weights.sum(axis=1)
+    share = (weights * is_informed[np.where(np.isfinite(dist), ids, 0)]).sum(axis=1)
+    return np.where(total > 0, share / np.where(total > 0, total, 1.0), 1.0).astype(np.float32)
+
+
 def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.ndarray,
-                cfg: PointLabelConfig, cache: StaticTreeCache | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                cfg: PointLabelConfig, cache: StaticTreeCache | None = None,
+                usable: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(probs [N, K] float32, confidence [N] float32) of points [N, 3] (world).
 
-    rows: the usable Gaussians of `state` (`usable_gaussians`), at least one.
+    rows: the voting Gaussians of `state` (informed, usable), at least one; usable: all usable
+    rows when some of them are uninformed (their weight lowers the confidence), else None.
     """
     dist, ids, indexes = neighbours(state, rows, points_world, cfg, cache)
     voter_weights = state.opacities if cfg.opacity_weighted else None
     probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
     certainty = normalised_certainty(probs)
+    if usable is not None and cfg.informed_share:
+        certainty = certainty * informed_share(state, usable, rows, points_world, cfg, cache)
     confidence = cfg.low_band + (1.0 - cfg.low_band) * certainty
     far = np.flatnonzero(~np.isfinite(dist[:, 0]))
     if far.size:
@@ -178,14 +210,15 @@ def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.n
     """
     check_scan(points_lidar, pose)
     points_world = transform_points(pose, points_lidar)
-    rows = usable_gaussians(state, config, support)
-    rows = informative_rows(state, rows, config.min_semantic_certainty)
+    usable = usable_gaussians(state, config, support)
+    rows = informative_rows(state, usable, config.min_semantic_certainty)
     if rows.size == 0 or len(points_world) == 0:
         num_classes = state.sem_probs.shape[1]
         probs = np.zeros((len(points_world), num_classes), dtype=np.float32)
         raw = np.zeros(len(points_world), dtype=np.uint32)
         confidence = np.full(len(points_world), np.nan, dtype=np.float32)
         return raw, confidence, probs if config.points.keep_probs else None
-    probs, confidence = vote_points(state, rows, points_world, config.points, cache)
+    probs, confidence = vote_points(state, rows, points_world, config.points, cache,
+                                    usable if usable.size > rows.size else None)
     raw = index_to_raw(np.argmax(probs, axis=1)).astype(np.uint32)
     return raw, confidence, probs if config.points.keep_probs else None

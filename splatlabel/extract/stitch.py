@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from splatlabel.extract.carry import CarriedLidar, lidar_at
 from splatlabel.extract.config import ExtractConfig, StitchConfig
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.points import usable_gaussians
@@ -42,6 +43,7 @@ class ChunkPart:
     chunk: Any  # a splatlabel.data.chunks.Chunk (start, stop, normalised_time)
     state_at: StateAt  # e.g. GaussianModel.state_at
     support: LidarSupport | None = None  # the chunk's accumulated-LiDAR support (None = no filter)
+    lidar: CarriedLidar | None = None  # the chunk's returns tagged with Gaussians (lidar occupancy)
 
 
 def centrality(chunk: Any, index: int) -> float:
@@ -147,6 +149,17 @@ class StitchedStates:
             state = merge_states(state, self.part_state(position, index), share, self.config.stitch)
             accumulated += weight
         return state
+
+    def surface(self, index: int) -> np.ndarray | None:
+        """float32 [M, 3] world LiDAR returns that hold at frame `index`: the union over the
+        chunks holding it (`splatlabel.extract.carry.lidar_at`); None if no part has any."""
+        found = []
+        for position, _ in frame_weights([p.chunk for p in self.parts], index):
+            part = self.parts[position]
+            if part.lidar is not None:
+                state = part.state_at(float(part.chunk.normalised_time(index)))
+                found.append(lidar_at(part.lidar, state, index, self.config))
+        return np.concatenate(found) if found else None
 
 
 def chunk_states(chunk: Any, state_at: StateAt) -> StateProvider:

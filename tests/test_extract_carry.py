@@ -1,0 +1,161 @@
+"""The chunk's LiDAR kept at a frame's time by the 4D model, and occupancy made from it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from splatlabel.classes import index_to_raw
+from splatlabel.data.grid import SSC_GRID, VoxelGrid
+from splatlabel.errors import ConfigError
+from splatlabel.extract import (
+    DEFAULT,
+    GAUSSIAN_OCCUPANCY,
+    ChunkPart,
+    ExtractConfig,
+    StitchedStates,
+    carried_lidar,
+    lidar_at,
+    occupancy_grid,
+)
+from splatlabel.extract.config import CarryConfig, OccupancyConfig
+from splatlabel.extract.handmade import gaussian_set
+from splatlabel.extract.stitch import concatenate_states
+
+CAR, BUILDING = 0, 12
+CAR_RAW, BUILDING_RAW = (int(index_to_raw(np.array([c]))[0]) for c in (CAR, BUILDING))
+GRID = VoxelGrid(origin=(-2.0, -4.0, -1.0), voxel_size=0.2, dims=(80, 40, 10))
+EYE = np.eye(4)
+
+
+class TwoFrameChunk:
+    """Frames 0 and 1 at normalised times 0 and 1."""
+
+    start, stop = 0, 2
+
+    def normalised_time(self, i: int) -> float:
+        return float(i)
+
+
+def wall_and_car(t: float, wall_existence: float = 1.0):
+    """A static wall Gaussian at (0, 2, 0) and a car Gaussian driving from x = 0 to x = 10."""
+    wall = gaussian_set(np.array([[0.0, 2.0, 0.0]]), BUILDING, t=t, existence=wall_existence)
+    car = gaussian_set(np.array([[10.0 * t, 0.0, 0.0]]), CAR, t=t, motion=1.0)
+    return concatenate_states(wall, car)
+
+
+SCANS = [np.array([[0.0, 2.0, 0.05], [0.05, 0.0, 0.0]], np.float32),  # frame 0: wall, car
+         np.array([[0.0, 2.0, -0.05], [10.05, 0.0, 0.0]], np.float32)]  # frame 1
+
+
+def tagged(state_at=wall_and_car, config: ExtractConfig = DEFAULT):
+    return carried_lidar(state_at, [0.0, 1.0], [0, 1], SCANS, [EYE, EYE], config)
+
+
+def as_set(points: np.ndarray) -> set[tuple[float, ...]]:
+    return {tuple(np.round(np.asarray(p, np.float64), 3).tolist()) for p in points}
+
+
+def test_returns_are_owned_by_their_nearest_gaussian_at_their_time():
+    lidar = tagged()
+    assert lidar.owner.tolist() == [0, 1, 0, 1]  # wall, car, wall, car
+    assert lidar.frame.tolist() == [0, 0, 1, 1]
+    np.testing.assert_allclose(lidar.owner_means[3], [10.0, 0.0, 0.0])
+
+
+def test_static_returns_of_every_sweep_stay_and_moved_ones_are_dropped():
+    kept = lidar_at(tagged(), wall_and_car(1.0), 1, DEFAULT)
+    # frame 1's own sweep, plus frame 0's wall return; frame 0's car return is a trail
+    assert as_set(kept) == as_set(np.concatenate([SCANS[1], SCANS[0][:1]]))
+
+
+def test_moved_returns_travel_with_their_gaussian_when_asked():
+    config = replace(DEFAULT, carry=CarryConfig(carry_moving=True))
+    kept = lidar_at(tagged(config=config), wall_and_car(1.0), 1, config)
+    # frame 0's car return moves 10 m with the car, onto frame 1's own car return
+    assert len(kept) == 4
+    assert as_set(kept) == as_set(SCANS[1]) | {(0.0, 2.0, 0.05)}
+
+
+def test_returns_of_gaussians_dead_at_the_frame_are_dropped():
+    def state_at(t):
+        return wall_and_car(t, wall_existence=1.0 if t < 0.5 else 0.0)
+
+    kept = lidar_at(tagged(state_at), state_at(1.0), 1, DEFAULT)
+    assert as_set(kept) == as_set(SCANS[1])  # the wall of frame 0 is gone at frame 1
+
+
+def test_lidar_occupancy_fills_the_voxels_of_the_kept_returns_with_the_gaussians_class():
+    state = wall_and_car(1.0)
+    surface = lidar_at(tagged(), state, 1, DEFAULT)
+    labels, _ = occupancy_grid(state, EYE, DEFAULT, GRID, surface_world=surface)
+    expected = np.zeros(GRID.dims, dtype=bool)
+    index = GRID.index_of(surface)
+    expected[tuple(index.T)] = True
+    assert np.array_equal(labels > 0, expected)
+    assert labels[tuple(GRID.index_of(np.array([[0.0, 2.0, 0.05]]))[0])] == BUILDING_RAW
+    assert labels[tuple(GRID.index_of(np.array([[10.05, 0.0, 0.0]]))[0])] == CAR_RAW
+    assert labels[tuple(GRID.index_of(np.array([[0.05, 0.0, 0.0]]))[0])] == 0  # no trail
+
+
+def test_gaussian_geometry_ignores_the_lidar_and_lidar_falls_back_without_it():
+    state = wall_and_car(1.0)
+    surface = np.array([[5.0, -3.0, 0.0]], np.float32)  # a return where no Gaussian is
+    ellipsoids, _ = occupancy_grid(state, EYE, GAUSSIAN_OCCUPANCY, GRID, surface_world=surface)
+    fallback, _ = occupancy_grid(state, EYE, DEFAULT, GRID)
+    assert np.array_equal(ellipsoids, fallback)
+    assert ellipsoids[tuple(GRID.index_of(surface)[0])] == 0
+    from_lidar, _ = occupancy_grid(state, EYE, DEFAULT, GRID, surface_world=surface)
+    assert np.count_nonzero(from_lidar) == 1
+
+
+def test_stitched_states_give_the_union_of_their_parts_kept_returns():
+    chunk = TwoFrameChunk()
+    lidar = tagged()
+    one = StitchedStates([ChunkPart(chunk, wall_and_car, None, lidar)], DEFAULT)
+    both = StitchedStates([ChunkPart(chunk, wall_and_car, None, lidar),
+                           ChunkPart(chunk, wall_and_car, None, lidar)], DEFAULT)
+    assert as_set(both.surface(1)) == as_set(one.surface(1))
+    assert len(both.surface(1)) == 2 * len(one.surface(1))
+    assert StitchedStates([ChunkPart(chunk, wall_and_car)], DEFAULT).surface(1) is None
+
+
+def test_bad_carry_and_geometry_settings_are_refused():
+    with pytest.raises(ConfigError, match="geometry"):
+        ExtractConfig(occupancy=OccupancyConfig(geometry="voxels"))
+    with pytest.raises(ConfigError, match="carry"):
+        ExtractConfig(carry=CarryConfig(stride=0))
+
+
+def test_real_static_scene_keeps_every_sweep_and_covers_the_input_occupancy(kitti_mini):
+    # Real frames 0-2 with static Gaussians on their points: every return of every sweep holds
+    # at frame 0, so the LiDAR occupancy is the voxelised accumulated cloud in frame 0's grid.
+    # It must hold SemanticKITTI's voxelised input scan of frame 0 (voxels/000000.bin), which
+    # pins the world-to-grid transform on real poses.
+    from splatlabel.classes import raw_to_index
+    from splatlabel.data import open_sequence
+    from splatlabel.extract import accumulate_lidar
+    from splatlabel.extract.occupancy import surface_voxels
+
+    seq = open_sequence(kitti_mini)
+    frames = [0, 1, 2]
+    scans = [np.asarray(seq.scan(i)) for i in frames]
+    world = accumulate_lidar(scans, seq.poses[:3])
+    classes = np.concatenate([raw_to_index(seq.semantic(i)) for i in frames])
+    labelled = classes >= 0
+    _, first = np.unique(np.floor(world[labelled] / 0.3).astype(np.int64), axis=0,
+                         return_index=True)
+    state = gaussian_set(world[labelled][first], classes[labelled][first], scale=0.15)
+    lidar = carried_lidar(lambda t: state, [0.0, 0.5, 1.0], frames, scans, seq.poses[:3],
+                          DEFAULT)
+    kept = lidar_at(lidar, state, 0, DEFAULT)
+    assert len(kept) == len(world)
+    labels, _ = occupancy_grid(state, seq.pose(0), DEFAULT, surface_world=kept,
+                               points_lidar=seq.scan(0))
+    assert labels.shape == SSC_GRID.dims
+    assert np.array_equal(labels > 0, surface_voxels(world, seq.pose(0), SSC_GRID))
+    scanned = seq.voxels(0).bin
+    assert np.count_nonzero((labels > 0) & scanned) / np.count_nonzero(scanned) > 0.99
+    assert np.count_nonzero(labels > 0) > 1.2 * np.count_nonzero(scanned)  # frames 1-2 add

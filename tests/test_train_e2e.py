@@ -148,6 +148,9 @@ def test_tiny_preset_separates_the_moving_car_and_beats_the_2d_labels(one_car):
     assert report.actor_count > 5
     assert report.actor_mask > 0.5
     assert report.tracking_median < 0.5
+    # they follow it: 0.20-0.22 m (1-2 threads) since the motion-aware initialisation, 1.6 m
+    # before, when short-lived static Gaussians along the path explained the car
+    assert report.motion_count > 0 and report.motion_median < 0.6
 
     points, frame_index = data.world_points()
     stride = cfg.data.lidar_stride

@@ -41,6 +41,14 @@ class VoxelGrid:
         """bool [N]: point [N, 3] lies inside the grid."""
         return self.contains_index(self.index_of(points))
 
+    def occupied_by(self, points: np.ndarray) -> np.ndarray:
+        """bool [nx, ny, nz]: voxels holding at least one of points [N, >=3] (grid frame)."""
+        index = self.index_of(points)
+        index = index[self.contains_index(index)]
+        occupied = np.zeros(self.dims, dtype=bool)
+        occupied[index[:, 0], index[:, 1], index[:, 2]] = True
+        return occupied
+
     def centers(self) -> np.ndarray:
         """float64 [nx, ny, nz, 3] voxel centres."""
         axes = [

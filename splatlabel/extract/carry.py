@@ -9,9 +9,9 @@ moved are dropped (``carry_moving=False``) or moved along with their owner (``Tr
 i's own sweep is always kept. Occupancy then marks the voxels holding these returns
 (`OccupancyConfig.geometry = "lidar"`), and the Gaussians' semantic field gives their class.
 
-Measured on the urban 40-frame chunk (small preset; benchmarks/README.md): geometric IoU 49.2
-against 28.4 for Gaussian ellipsoids and 46.8 for plain aggregation, with a trail fraction of
-0.42 against 2.6 for plain aggregation.
+Measured on the urban 40-frame chunk (small preset; benchmarks/README.md): geometric IoU 48.6
+(precision 94.8 %) against 28.4 for Gaussian ellipsoids and 46.8 for plain aggregation, with a
+trail fraction of 0.31 against 2.63 for plain aggregation.
 """
 
 from __future__ import annotations

@@ -72,6 +72,7 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
     """
     summaries = []
     cache = StaticTreeCache(config.points)  # the batch's frames share one static KD-tree
+    surface = getattr(states, "surface", None)  # StitchedStates hold the chunks' tagged LiDAR
     for job in jobs:
         state = states(job.index)
         started = time.perf_counter()
@@ -88,7 +89,6 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
         occupied = -1
         if occupancy:
             grid = config.occupancy.grid
-            surface = getattr(states, "surface", None)  # StitchedStates with chunk LiDAR
             labels, invalid = occupancy_grid(state, job.pose, config, grid,
                                              points_lidar=job.points, support=support,
                                              extra_scans=job.extra_scans,

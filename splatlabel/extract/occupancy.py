@@ -285,10 +285,7 @@ def observed_voxels(points_lidar: np.ndarray, grid: VoxelGrid, cfg: OccupancyCon
         s_az, s_el, s_rng = _spherical(slab, n_az, n_el)
         observed[start:start + len(slab)] = s_rng <= reach[s_el, s_az]
     frame_points = points if scan_to_frame is None else transform_points(scan_to_frame, points)
-    hit = grid.index_of(frame_points)
-    hit = hit[grid.contains_index(hit)]
-    observed[np.ravel_multi_index(hit.T, grid.dims)] = True  # voxels holding a return
-    return observed.reshape(grid.dims)
+    return observed.reshape(grid.dims) | grid.occupied_by(frame_points)  # voxels holding a return
 
 
 def _spherical(xyz: np.ndarray, n_az: int, n_el: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -302,12 +299,8 @@ def _spherical(xyz: np.ndarray, n_az: int, n_el: int) -> tuple[np.ndarray, np.nd
 def surface_voxels(surface_world: np.ndarray, pose: np.ndarray, grid: VoxelGrid) -> np.ndarray:
     """bool [nx, ny, nz]: voxels holding at least one of the world points surface_world [M, 3];
     pose [4, 4] LiDAR-to-world of the grid's frame."""
-    local = transform_points(np.linalg.inv(np.asarray(pose, dtype=np.float64)), surface_world)
-    index = grid.index_of(local)
-    index = index[grid.contains_index(index)]
-    occupied = np.zeros(grid.dims, dtype=bool)
-    occupied[index[:, 0], index[:, 1], index[:, 2]] = True
-    return occupied
+    return grid.occupied_by(
+        transform_points(np.linalg.inv(np.asarray(pose, dtype=np.float64)), surface_world))
 
 
 def occupying_gaussians(state: GaussianFrameState, pose: np.ndarray, rows: np.ndarray,

@@ -93,8 +93,4 @@ def _index_block(grid: VoxelGrid, world_to_lidar: np.ndarray, aabb: np.ndarray,
 
 def scan_occupancy(points: np.ndarray, grid: VoxelGrid = SSC_GRID) -> np.ndarray:
     """bool [nx, ny, nz]: voxels holding at least one point of points [N, 3+] (LiDAR frame)."""
-    index = grid.index_of(points[:, :3])
-    index = index[grid.contains_index(index)]
-    occupied = np.zeros(grid.dims, dtype=bool)
-    occupied[index[:, 0], index[:, 1], index[:, 2]] = True
-    return occupied
+    return grid.occupied_by(points)

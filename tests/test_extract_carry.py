@@ -122,6 +122,20 @@ def test_stitched_states_give_the_union_of_their_parts_kept_returns():
     assert StitchedStates([ChunkPart(chunk, wall_and_car)], DEFAULT).surface(1) is None
 
 
+def test_a_frame_evaluates_each_chunk_model_once_for_labels_and_surface():
+    calls = []
+
+    def counted(t):
+        calls.append(t)
+        return wall_and_car(t)
+
+    states = StitchedStates([ChunkPart(TwoFrameChunk(), counted, None, tagged())], DEFAULT)
+    for index in (0, 1):
+        states(index)
+        states.surface(index)
+    assert calls == [0.0, 1.0]
+
+
 def test_bad_carry_and_geometry_settings_are_refused():
     with pytest.raises(ConfigError, match="geometry"):
         ExtractConfig(occupancy=OccupancyConfig(geometry="voxels"))

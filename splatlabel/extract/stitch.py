@@ -129,12 +129,23 @@ class StitchedStates:
     def __init__(self, parts: Sequence[ChunkPart], config: ExtractConfig):
         self.parts = list(parts)
         self.config = config
+        self._evaluated: dict[tuple[int, int], GaussianFrameState] = {}  # the last frame's
+
+    def model_state(self, position: int, index: int) -> GaussianFrameState:
+        """All Gaussians of part `position` at frame `index`, evaluated once per frame (the
+        labels and the occupancy surface of a frame both need them)."""
+        key = (position, index)
+        if key not in self._evaluated:
+            if all(i != index for _, i in self._evaluated):
+                self._evaluated.clear()
+            part = self.parts[position]
+            self._evaluated[key] = part.state_at(float(part.chunk.normalised_time(index)))
+        return self._evaluated[key]
 
     def part_state(self, position: int, index: int) -> GaussianFrameState:
         """The prepared Gaussians of part `position` at frame `index`."""
-        part = self.parts[position]
-        state = part.state_at(float(part.chunk.normalised_time(index)))
-        return state.select(usable_gaussians(state, self.config, part.support))
+        state = self.model_state(position, index)
+        return state.select(usable_gaussians(state, self.config, self.parts[position].support))
 
     def __call__(self, index: int) -> GaussianFrameState:
         weights = frame_weights([p.chunk for p in self.parts], index)
@@ -155,10 +166,10 @@ class StitchedStates:
         chunks holding it (`splatlabel.extract.carry.lidar_at`); None if no part has any."""
         found = []
         for position, _ in frame_weights([p.chunk for p in self.parts], index):
-            part = self.parts[position]
-            if part.lidar is not None:
-                state = part.state_at(float(part.chunk.normalised_time(index)))
-                found.append(lidar_at(part.lidar, state, index, self.config))
+            lidar = self.parts[position].lidar
+            if lidar is not None:
+                found.append(lidar_at(lidar, self.model_state(position, index), index,
+                                      self.config))
         return np.concatenate(found) if found else None
 
 

@@ -290,6 +290,37 @@ def test_init_from_lidar_voxelises_colours_and_starts_static():
     np.testing.assert_allclose(model.params["tau"].detach().numpy(), 0.0)  # all from frame 0
 
 
+def test_surfel_init_lies_flat_on_the_lidar_plane():
+    import numpy as np
+
+    from splatlabel.model.params import ModelConfig
+    from splatlabel.train.config import InitConfig
+    from splatlabel.train.data import ChunkData
+    from splatlabel.train.init import init_model
+    from splatlabel.train.ops import covariances
+
+    # a tilted, slightly rough plane z = 0.3 x (1 cm noise), seen by no camera
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-4.0, 4.0, (6000, 2))
+    plane = np.c_[xy, 0.3 * xy[:, 0] + rng.normal(0.0, 0.01, 6000)].astype(np.float32)
+    T = np.array([[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]], dtype=float)
+    K = np.array([[20.0, 0, 16], [0, 20.0, 8], [0, 0, 1]])
+    data = ChunkData(np.array([0.0]), np.array([0]), (2,), (32, 16),
+                     np.zeros((1, 1, 16, 32, 3), np.float32), K[None], T[None],
+                     np.eye(4)[None], [plane])
+    balls = init_model(data, InitConfig(voxel_size=1.0), ModelConfig(num_classes=3))
+    discs = init_model(data, InitConfig(voxel_size=1.0, surfel=True), ModelConfig(num_classes=3))
+    torch.testing.assert_close(discs.params["means"], balls.params["means"])
+    normal = torch.tensor([-0.3, 0.0, 1.0]) / math.hypot(0.3, 1.0)
+    ev = discs.evaluate(0.0)
+    cov = covariances(ev.quats, ev.scales)
+    across = torch.sqrt(torch.einsum("i,nij,j->n", normal, cov, normal))  # std along the normal
+    along = torch.sqrt(torch.einsum("nii->n", cov) - across ** 2)
+    ball_std = balls.evaluate(0.0).scales[:, 0]
+    assert torch.all(across < 0.05) and torch.all(across >= InitConfig().min_scale - 1e-6)
+    torch.testing.assert_close(along, ball_std * math.sqrt(2), rtol=1e-3, atol=1e-4)
+
+
 def test_sh_degree_one_is_view_dependent():
     from splatlabel.model.params import SH_C1, sh_to_rgb
 

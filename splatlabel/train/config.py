@@ -40,6 +40,9 @@ class InitConfig:
     neighbours: int = 3  # initial scale = RMS distance to this many nearest neighbours
     min_scale: float = 0.02  # m, clamp of the initial scale
     max_scale: float = 1.0  # m, clamp of the initial scale
+    surfel: bool = False  # flat discs on the local LiDAR plane (PCA of the nearest raw points)
+    # instead of isotropic balls; the normal axis gets the plane's thickness, at least min_scale
+    surfel_neighbours: int = 16  # raw points (thinned to voxel_size / 4) in each point's PCA
     spawn: SpawnConfig = field(default_factory=SpawnConfig)  # opacity, lifespan, mask, colour
     motion: MotionInitConfig = field(default_factory=MotionInitConfig)  # moving-actor init (off)
 
@@ -187,11 +190,14 @@ TINY = TrainConfig(
 # (tiny's 6000 are a random subset of a finer one). Each measured on a 40-frame urban chunk,
 # one training seed: both cameras +1.5 point mIoU, more Gaussians +1.9 (2.5x the training time).
 # Like tiny it starts moving LiDAR clusters as moving Gaussians: on the urban chunk that took
-# point mIoU-19 16.6 -> 23.2 and AUGRC 35.9 -> 32.9 (one seed).
+# point mIoU-19 16.6 -> 23.2 and AUGRC 35.9 -> 32.9 (one seed). Its 0.7 m voxels start as flat
+# discs on the local LiDAR plane (`surfel`): as balls, ground Gaussians beside parked cars rose
+# into the cars' pixels and took their class (urban chunk, seed 0: mIoU-19 23.2 -> 24.9, AUGRC
+# 32.3 -> 29.9, camera-seen points right 87.4 % -> 90.0 %, parking IoU 26 -> 40).
 SMALL = replace(
     copy.deepcopy(TINY),
     data=replace(TINY.data, cams=(2, 3)),
-    init=replace(TINY.init, voxel_size=0.7, max_gaussians=24_000),
+    init=replace(TINY.init, voxel_size=0.7, max_gaussians=24_000, surfel=True),
     strategy=replace(TINY.strategy, cap_max=36_000),
 )
 

@@ -14,6 +14,7 @@ import numpy as np
 import open3d as o3d
 import torch
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from splatlabel.model import temporal
 from splatlabel.model.params import GaussianModel, ModelConfig, param_shapes
@@ -45,6 +46,26 @@ def neighbour_scales(points: np.ndarray, config: InitConfig) -> np.ndarray:
     dist, _ = cKDTree(points).query(points, k=config.neighbours + 1)
     rms = np.sqrt((dist[:, 1:] ** 2).mean(axis=1))
     return np.clip(rms, config.min_scale, config.max_scale).astype(np.float32)
+
+
+def surfel_frames(points: np.ndarray, raw: np.ndarray, scales: np.ndarray, config: InitConfig
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(quats float32 [V, 4] (w, x, y, z), scales float32 [V, 3]) of flat Gaussians at points
+    [V, 3]: axes from the PCA of the nearest raw points [P, 3] (thinned to a quarter voxel),
+    tangent std = the isotropic scales [V], normal std = the local thickness, clamped."""
+    thinned = voxel_downsample(raw, config.voxel_size / 4)
+    k = min(config.surfel_neighbours, len(thinned))
+    _, nearest = cKDTree(thinned).query(points, k=k)
+    patches = thinned[nearest.reshape(len(points), k)]
+    centred = patches - patches.mean(axis=1, keepdims=True)
+    eigval, eigvec = np.linalg.eigh(np.einsum("vki,vkj->vij", centred, centred) / k)
+    # eigh sorts ascending: the first axis is the normal; make the frame right-handed
+    eigvec[:, :, 0] *= np.sign(np.linalg.det(eigvec))[:, None]
+    xyzw = Rotation.from_matrix(eigvec).as_quat()
+    quats = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1).astype(np.float32)
+    normal = np.clip(np.sqrt(np.maximum(eigval[:, 0], 0.0)), config.min_scale, scales)
+    per_axis = np.stack([normal, scales, scales], axis=1).astype(np.float32)
+    return quats, per_axis
 
 
 def project_colors(points: np.ndarray, data: ChunkData, default: float,
@@ -139,6 +160,10 @@ def static_rows(raw: np.ndarray, frame_index: np.ndarray, data: ChunkData, confi
     _, nearest = cKDTree(raw).query(points)
     times = data.times[frame_index[nearest]]
     scales = neighbour_scales(points, config)
+    quats = None
+    if config.surfel:
+        quats, scales = surfel_frames(points, raw, scales, config)
+        quats = torch.from_numpy(quats)
     colors = project_colors(points, data, config.spawn.gray)
     return fresh_rows(torch.from_numpy(points), torch.from_numpy(times).float(), empty,
-                      config.spawn, torch.from_numpy(scales), torch.from_numpy(colors))
+                      config.spawn, torch.from_numpy(scales), torch.from_numpy(colors), quats)

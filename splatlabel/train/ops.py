@@ -167,22 +167,26 @@ class SpawnConfig:
 
 
 def fresh_rows(positions: Tensor, times: Tensor, model: GaussianModel, spawn: SpawnConfig,
-               scales: Tensor | None = None, colors: Tensor | None = None) -> dict[str, Tensor]:
+               scales: Tensor | None = None, colors: Tensor | None = None,
+               quats: Tensor | None = None) -> dict[str, Tensor]:
     """Rows of new Gaussians at ``positions [M, 3]`` and times ``times [M]``.
 
-    scales [M] (isotropic std, m) and colors [M, 3] RGB in [0, 1] are optional; semantics start
-    uniform (zero logits), trajectories at zero, rotation identity.
+    scales [M] (isotropic std, m) or [M, 3] (per axis), colors [M, 3] RGB in [0, 1] and quats
+    [M, 4] (w, x, y, z) are optional; semantics start uniform (zero logits), trajectories at
+    zero, rotation identity unless given.
     """
     m, cfg, device = positions.shape[0], model.config, positions.device
     scales = torch.full((m,), spawn.scale, device=device) if scales is None else scales
     colors = torch.full((m, 3), spawn.gray, device=device) if colors is None else colors
     sh = torch.zeros(m, cfg.sh_coeffs, 3, device=device)
     sh[:, 0] = rgb_to_sh0(colors.float())
-    quats = torch.zeros(m, 4, device=device)
-    quats[:, 0] = 1.0
+    if quats is None:
+        quats = torch.zeros(m, 4, device=device)
+        quats[:, 0] = 1.0
+    per_axis = scales.float() if scales.ndim == 2 else scales.float()[:, None].repeat(1, 3)
     return {
-        "means": positions.float(), "log_scales": torch.log(scales.float())[:, None].repeat(1, 3),
-        "quats": quats,
+        "means": positions.float(), "log_scales": torch.log(per_axis),
+        "quats": quats.float(),
         "opacity_logit": torch.full((m,), math.log(spawn.opacity / (1 - spawn.opacity)),
                                     device=device),
         "sh": sh, "sem_logits": torch.zeros(m, cfg.num_classes, device=device),

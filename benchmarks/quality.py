@@ -184,7 +184,8 @@ def run_splatlabel(run: LabellerRun, seq_dir: Path, store: Path, suite: Suite,
     if reason is not None:
         run.status = f"not available: {reason}"
         return run
-    shutil.rmtree(store, ignore_errors=True)
+    if not suite.splatlabel.keep_stores:
+        shutil.rmtree(store, ignore_errors=True)
     result = run_python(job_args(seq_dir, store, suite, run.seed, flags),
                         store.parent / f"{store.name}.log")
     run.seconds, run.stages = result.seconds, stage_seconds(store, seq_dir.name)
@@ -638,6 +639,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, help="override the training preset's steps")
     p.add_argument("--preset", help="training preset of the job (default: the suite's)")
     p.add_argument("--job-inline", action="store_true", help="run the job with --inline (no Ray)")
+    p.add_argument("--keep-stores", action="store_true", help="continue SplatLabel runs from their "
+                   "stores (the job skips what it finished) instead of starting them afresh")
     p.add_argument("--max-scenes", type=int, help="only the first N scenes of the suite")
     p.add_argument("--rerender", action="store_true", help="only re-write report.md and "
                    "report.json from OUT/report.json of a finished run (figures are kept)")
@@ -658,7 +661,8 @@ def configure(args: argparse.Namespace) -> tuple[Suite, tuple[str, ...]]:
     if not seeds or (args.iterations is not None and args.iterations < 1):
         raise ConfigError("--seeds needs at least one seed and --iterations must be >= 1")
     s = replace(s, seeds=seeds, iterations=args.iterations or s.iterations,
-                preset=args.preset or s.preset, inline=args.job_inline or s.inline)
+                preset=args.preset or s.preset, inline=args.job_inline or s.inline,
+                keep_stores=args.keep_stores)
     scenes = suite.scenes[:args.max_scenes] if args.max_scenes else suite.scenes
     return replace(suite, splatlabel=s, scenes=scenes), labellers
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from splatlabel.eval.confusion import confusion_matrix, tp_fp_fn
 from splatlabel.eval.points import EvaluatedPoints
 from splatlabel.eval.selective import (
     RiskCoverageCurve,
@@ -85,12 +86,7 @@ def classes_at_coverage(gt: np.ndarray, pred: np.ndarray, confidence: np.ndarray
     """The classes counted in mIoU_c at `coverage` (whole tie groups, as the metric accepts)."""
     ranking = rank_points(confidence)
     chosen = ranking.order[:accepted_count(ranking, coverage)]
-    g, p = np.asarray(gt)[chosen], np.asarray(pred)[chosen]
-    counts = []
-    for k in range(num_classes):
-        tp = int(np.sum((g == k) & (p == k)))
-        fp = int(np.sum((g != k) & (p == k)))
-        fn = int(np.sum((g == k) & (p != k)))
-        if tp + fp + fn:
-            counts.append(ClassCount(k, tp, fp, fn))
-    return counts
+    tp, fp, fn = tp_fp_fn(confusion_matrix(np.asarray(gt)[chosen], np.asarray(pred)[chosen],
+                                           num_classes))
+    return [ClassCount(k, int(tp[k]), int(fp[k]), int(fn[k]))
+            for k in range(num_classes) if tp[k] + fp[k] + fn[k]]

@@ -137,10 +137,24 @@ def stable_hash(value: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def library_extract_config(settings: ExtractConfig):
+    """splatlabel.extract's config for the job's extraction settings: the library's defaults with
+    the job's voxel size, probability output, occupancy geometry and geometry filter."""
+    from splatlabel.extract import DEFAULT, with_voxel_size
+
+    config = with_voxel_size(DEFAULT, settings.voxel_size)
+    points = dataclasses.replace(config.points, keep_probs=settings.keep_probabilities)
+    occupancy = dataclasses.replace(config.occupancy, geometry=settings.occupancy_geometry)
+    return dataclasses.replace(config, points=points, occupancy=occupancy,
+                               geometry_filter=settings.geometry_filter)
+
+
 def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
     """The part of the config a stage's output depends on; only that enters its manifest hash.
 
-    Keeping the parts separate means a changed voxel size re-runs extraction, not training.
+    Keeping the parts separate means a changed voxel size re-runs extraction, not training. The
+    extract stage also hashes the library config it resolves to, so a store extracted before a
+    change of the library's extraction defaults is extracted again, not resumed as done.
     """
     parts: dict[str, dict[str, Any]] = {
         "split": {"chunking": cfg.chunking},
@@ -148,7 +162,8 @@ def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
         "precompute": {"semantics": cfg.semantics, "preset": cfg.training.preset},
         "train": {"training": dataclasses.replace(cfg.training, resume=True)},
         "stitch": {},
-        "extract": {"extract": dataclasses.replace(cfg.extract, frames_per_batch=0)},
+        "extract": {"extract": dataclasses.replace(cfg.extract, frames_per_batch=0),
+                    "library": library_extract_config(cfg.extract)},
         "evaluate": {},
     }
     if stage not in parts:

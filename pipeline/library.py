@@ -13,7 +13,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from .config import stable_hash, stage_config_hash
+from .config import library_extract_config, stable_hash, stage_config_hash
 from .stages import CACHE_ENV, StageContext, StageSpec
 from .store import sequence_layout, unit_dir
 
@@ -139,17 +139,8 @@ def train_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
 
 
 def extract_config(ctx: StageContext):
-    """splatlabel.extract's config for the job's voxel size and probability output."""
-    import dataclasses
-
-    from splatlabel.extract import DEFAULT, with_voxel_size
-
-    settings = ctx.config.extract
-    config = with_voxel_size(DEFAULT, settings.voxel_size)
-    points = dataclasses.replace(config.points, keep_probs=settings.keep_probabilities)
-    occupancy = dataclasses.replace(config.occupancy, geometry=settings.occupancy_geometry)
-    return dataclasses.replace(config, points=points, occupancy=occupancy,
-                               geometry_filter=settings.geometry_filter)
+    """splatlabel.extract's config for the job (see pipeline.config.library_extract_config)."""
+    return library_extract_config(ctx.config.extract)
 
 
 def chunk_part(ctx: StageContext, seq, info: dict[str, int], inputs: dict, config):

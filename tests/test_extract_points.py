@@ -66,6 +66,35 @@ def test_far_points_are_labelled_by_the_nearest_gaussian_in_the_lowest_band():
     assert confidence[2] > confidence[3]  # farther from any Gaussian = less sure
 
 
+def unseen_road_scene():
+    """A seen road patch 5-7 m ahead, a car body 2.6 m to the side and 1.1 m up, a faint moving
+    Gaussian 2.5 m above the origin; the origin is road no camera saw (no voter within 2 m)."""
+    road = gaussian_set(box_cloud(np.array([5.0, -1.0, -0.1]), np.array([7.0, 1.0, 0.1]), 0.2),
+                        ROAD)
+    car = gaussian_set(box_cloud(np.array([-0.5, 2.5, 1.0]), np.array([0.5, 3.5, 2.0]), 0.2), CAR)
+    faint = gaussian_set(np.array([[0.0, 0.0, 2.5]]), CAR, opacity=0.05, motion=1.0)
+    return concatenate_states(concatenate_states(road, car), faint)
+
+
+def test_far_points_are_labelled_by_static_opaque_gaussians_along_the_surface():
+    state = unseen_road_scene()
+    points = np.array([[0.0, 0.0, 0.0], [6.0, 0.0, 0.0]])
+    raw, confidence, _ = label_points(state, points, np.eye(4), DEFAULT)
+    # Not the faint moving Gaussian (nearest), not the car (nearer in 3D, but up): the road.
+    assert raw.tolist() == [ROAD_RAW, ROAD_RAW]
+    assert 0 < confidence[0] < DEFAULT.points.low_band <= confidence[1]
+    level = replace(DEFAULT, points=replace(DEFAULT.points, fallback_vertical_weight=1.0))
+    assert label_points(state, points, np.eye(4), level)[0][0] == CAR_RAW
+    from splatlabel.extract.knn import StaticTreeCache
+
+    cache = StaticTreeCache(DEFAULT.points)
+    for _ in range(2):  # the fallback voters' tree is cached like the static one
+        cached_raw, cached_conf, _ = label_points(state, points, np.eye(4), DEFAULT, cache=cache)
+        assert cached_raw.tolist() == raw.tolist()
+        np.testing.assert_allclose(cached_conf, confidence, rtol=1e-6)
+    assert cache.sibling("fallback").builds == 1 and cache.sibling("fallback").reuses == 1
+
+
 def test_far_point_outside_the_crop_still_finds_the_true_nearest_gaussian():
     # The KD-tree is built over Gaussians near the scan; a lone far point must not be misled by it.
     near = gaussian_set(np.array([[0.0, 0.0, 0.0]]), ROAD)

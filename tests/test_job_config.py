@@ -82,3 +82,14 @@ def test_small_preset_is_tiny_with_both_cameras_and_more_gaussians():
     assert small.strategy.cap_max > tiny.strategy.cap_max
     assert small.optim == tiny.optim and small.losses == tiny.losses
     assert small.init.motion.enabled and tiny.init.motion.enabled
+
+
+def test_a_changed_library_extraction_default_re_runs_extraction_only(monkeypatch):
+    import splatlabel.extract as library
+
+    before = {stage: stage_config_hash(job(), stage) for stage in ("train", "extract")}
+    points = dataclasses.replace(library.DEFAULT.points, fallback_k=3)
+    monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT, points=points))
+    assert extract_config(SimpleNamespace(config=job())).points.fallback_k == 3
+    assert stage_config_hash(job(), "extract") != before["extract"]
+    assert stage_config_hash(job(), "train") == before["train"]

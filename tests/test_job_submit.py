@@ -93,8 +93,10 @@ def test_ray_job_submit_demo(tmp_path):
         address = f"http://127.0.0.1:{dash}"
         wait_for_dashboard(address, env)
         out = tmp_path / "store"
+        # point labels only: occupancy runs the same way through the in-process job tests
         job = submit(address, env, [sys.executable, "jobs/label_sequence.py", "--demo",
-                                    "--out", str(out), "--iterations", DEMO_STEPS])
+                                    "--out", str(out), "--iterations", DEMO_STEPS,
+                                    "--outputs", "points"])
         assert job.returncode == 0, job.stdout[-3000:] + job.stderr[-3000:]
         assert "joined the Ray cluster" in job.stdout  # not an embedded Ray of its own
         assert "frames labelled: 30" in job.stdout

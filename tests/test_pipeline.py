@@ -291,15 +291,16 @@ def test_cli_help_and_options_map_onto_the_job_config(capsys):
 
 @pytest.mark.slow
 def test_real_stages_end_to_end_in_process(tmp_path):
-    """The real stage table on a 30-frame synthetic sequence (3 chunks, a few training steps)."""
+    """The real stage table on a 20-frame synthetic sequence (2 chunks and their stitch, a few
+    training steps)."""
     from pipeline.config import TrainingConfig, tiny_job
     from splatlabel.data.synthetic import generate_sequence
 
-    seq = generate_sequence(tmp_path / "input", preset="urban", seed=0, frames=30)
+    seq = generate_sequence(tmp_path / "input", preset="urban", seed=0, frames=20)
     cfg = tiny_job(str(seq), str(tmp_path / "store"), training=TrainingConfig("tiny", iterations=5))
     report = run_job(cfg, executor="inline")
     assert report.exit_code == 0, [(r.key, r.error) for r in report.failed]
-    assert report.counts()["train"] == {DONE: 3}
+    assert report.counts()["train"] == {DONE: 2} and report.counts()["stitch"] == {DONE: 1}
     out = tmp_path / "store" / "sequences" / "00"
     frames = sorted(p.stem for p in (seq / "velodyne").glob("*.bin"))
     assert sorted(p.stem for p in (out / "predictions").glob("*.label")) == frames

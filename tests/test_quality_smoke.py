@@ -113,14 +113,34 @@ def test_degradations_beyond_the_seed_spread_are_marked_and_reports_rerender(tmp
     assert quality.main(["--suite", "smoke", "--out", str(tmp_path), "--rerender"]) == 2
 
 
+def test_every_ablation_variant_reaches_the_job_config(tmp_path):
+    """The variants' job command lines switch their ablation on (each switch is trained in
+    test_train_e2e; the ablation table is built in test_targets_and_ablation_verdicts)."""
+    sys.path.insert(0, str(quality.JOB_SCRIPT.parent))
+    import label_sequence
+
+    parser = label_sequence.build_parser()
+    for variant in quality.ABLATIONS:
+        args = parser.parse_args(quality.job_args(tmp_path, tmp_path / "store", SMOKE, 0,
+                                                  variant.flags)[1:])
+        cfg = label_sequence.job_config(args, str(tmp_path))
+        if variant.flags[0] == "--ablation":
+            assert cfg.training.ablations == (variant.flags[1],), variant.name
+        else:
+            assert not cfg.extract.geometry_filter and not cfg.training.ablations, variant.name
+        assert quality.job_unavailable(variant.flags) is None, variant.name
+
+
 @pytest.mark.slow
 def test_smoke_suite_with_splatlabel(tmp_path):
+    # Without --ablations: five more jobs would add about 5 minutes to CI for the code paths
+    # that the test above and the unit tests of the table already cover.
     out = tmp_path / "smoke"
     assert quality.main(["--suite", "smoke", "--out", str(out), "--iterations", "40",
-                         "--job-inline", "--ablations"]) == 0
-    _, report = read_report(out)
+                         "--job-inline"]) == 0
+    markdown, report = read_report(out)
     runs = {r["name"]: r for r in report["scenes"][SMOKE.scenes[0].name]["runs"]}
     assert runs[quality.FULL]["status"] == "ok", runs[quality.FULL]["status"]
     assert 0 < runs[quality.FULL]["headline"]["mIoU-19"] <= 100
     assert "train" in runs[quality.FULL]["stages"]
-    assert len(report["ablations"]) == len(quality.ABLATIONS)
+    assert report["ablations"] == [] and "not requested (--ablations)" in markdown

@@ -28,6 +28,10 @@ class PointLabelConfig:
     radius: float = 2.0  # metres; voters farther are ignored (0.6 → 2.0 m: +3.2 mIoU, tiny)
     opacity_weighted: bool = True  # votes also weighted by the voter's opacity at t
     low_band: float = 0.1  # points with no voter in `radius` get confidence in [0, low_band)
+    fallback_k: int = 8  # Gaussians that vote for a point with no voter in `radius`
+    fallback_vertical_weight: float = 5.0  # the fallback's distance counts height offsets this
+    # many times: unseen surfaces continue sideways (road under road), not up into cars
+    fallback_min_opacity: float = 0.3  # fallback voters: static Gaussians at least this opaque
     distance_epsilon: float = 0.01  # metres added to distances so a coincident voter is finite
     backend: str = "scipy"  # KD-tree: "scipy" (cKDTree) or "open3d" (core NearestNeighborSearch)
     workers: int = 2  # threads the KD-tree query may use
@@ -109,6 +113,10 @@ def validate(config: ExtractConfig) -> None:
             f"existence_threshold must lie in [0, 1), got {config.existence_threshold}")
     if config.points.k < 1 or config.points.radius <= 0:
         raise ConfigError(f"points.k must be >= 1 and points.radius > 0, got {config.points}")
+    if config.points.fallback_k < 1 or config.points.fallback_vertical_weight < 1:
+        raise ConfigError(
+            "points.fallback_k and points.fallback_vertical_weight must be >= 1, got "
+            f"{config.points.fallback_k}, {config.points.fallback_vertical_weight}")
     if not 0.0 < config.points.low_band < 1.0:
         raise ConfigError(f"points.low_band must lie in (0, 1), got {config.points.low_band}")
     if config.points.backend not in ("scipy", "open3d"):

@@ -17,9 +17,14 @@ Confidence bands (what the evaluator ranks by):
   behind the start of the drive, whose own Gaussians no camera saw, took the class of a parked
   car 1.4 m away with full confidence before (urban chunk: AUGRC 32.71 → 32.03, mIoU at 47.32 %
   recall 39.9 → 43.2);
-* a point with no Gaussian in the radius is never dropped: it takes the nearest Gaussian's
-  distribution and gets ``low_band · c · radius / (d + ε)`` (d = distance to that Gaussian),
-  strictly below low_band, so such points are always the last accepted.
+* a point with no Gaussian in the radius is never dropped: the `fallback_k` nearest static,
+  opaque informed Gaussians vote for it, in a distance that counts height offsets
+  `fallback_vertical_weight` times (world z is up: the first LiDAR frame), and it gets
+  ``low_band · c · radius / (d + ε)`` (d = that distance to the nearest of them), strictly below
+  low_band, so such points are always the last accepted. Such points lie where no camera ever
+  looked (behind the start of the drive, beside it); the one nearest Gaussian was often a faint
+  moving one or a car beside the unseen road. On the standard scenes' stored models this took
+  the labels of those points from 10 % to 24 % right (urban; 6 → 21 % crowded).
 
 With no Gaussian at all the points get raw id 0 and confidence NaN ("not labelled").
 
@@ -37,6 +42,7 @@ from splatlabel.extract.config import DEFAULT, ExtractConfig, PointLabelConfig
 from splatlabel.extract.gaussians import check_scan, transform_points
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.knn import (
+    KnnIndex,
     RowIndex,
     StaticTreeCache,
     merge_neighbours,
@@ -161,7 +167,7 @@ def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.nd
     rows: the voting Gaussians of `state` (informed, usable), at least one; usable: all usable
     rows when some of them are uninformed (their weight lowers the confidence), else None.
     """
-    dist, ids, indexes = neighbours(state, rows, points_world, cfg, cache)
+    dist, ids, _ = neighbours(state, rows, points_world, cfg, cache)
     voter_weights = state.opacities if cfg.opacity_weighted else None
     probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
     certainty = normalised_certainty(probs)
@@ -170,30 +176,43 @@ def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.nd
     confidence = cfg.low_band + (1.0 - cfg.low_band) * certainty
     far = np.flatnonzero(~np.isfinite(dist[:, 0]))
     if far.size:
-        far_dist, far_ids = _nearest_fallback(state, rows, indexes, points_world[far], cfg)
-        far_probs = state.sem_probs[far_ids].astype(np.float32)
+        far_probs, far_dist = fallback_vote(state, rows, points_world[far], cfg, cache)
         probs[far] = far_probs
         confidence[far] = (cfg.low_band * normalised_certainty(far_probs)
                            * cfg.radius / (far_dist + cfg.distance_epsilon))
     return probs, confidence.astype(np.float32)
 
 
-def _nearest_fallback(state: GaussianFrameState, rows: np.ndarray, indexes: list[RowIndex],
-                      points: np.ndarray, cfg: PointLabelConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(dist [F], Gaussian row [F]) of the nearest usable Gaussian to far points [F, 3].
+def fallback_voters(state: GaussianFrameState, rows: np.ndarray,
+                    cfg: PointLabelConfig) -> np.ndarray:
+    """The rows [F] of `rows` [M] that vote for points with no voter in the radius: static and at
+    least `fallback_min_opacity` opaque (faint moving Gaussians drift to where no camera looked),
+    or all of `rows` when none is."""
+    keep = ((np.asarray(state.motion_mask)[rows] < cfg.static_mask_threshold)
+            & (np.asarray(state.opacities)[rows] >= cfg.fallback_min_opacity))
+    return rows[keep] if keep.any() else rows
 
-    A cropped tree is exact only within `crop_margin` of a point; farther hits are re-searched
-    among all usable rows so the fallback truly uses the nearest Gaussian.
+
+def fallback_vote(state: GaussianFrameState, rows: np.ndarray, points: np.ndarray,
+                  cfg: PointLabelConfig, cache: StaticTreeCache | None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(probs [F, K] float32, distance [F] to the nearest voter) of far points [F, 3] (world).
+
+    Distances stretch height offsets by `fallback_vertical_weight`; the voters' tree is kept in
+    the cache (a sibling of its own) since static Gaussians do not move within a chunk.
     """
-    dist, ids = merge_neighbours([ix.query(points, 1, np.inf) for ix in indexes], 1)
-    dist, ids = dist[:, 0], ids[:, 0]
-    indexed = sum(ix.rows.size for ix in indexes)
-    unsure = np.flatnonzero(dist > cfg.radius + cfg.crop_margin)
-    if unsure.size and rows.size > indexed:
-        full_dist, full_ids = RowIndex(state.means, rows, cfg).query(points[unsure], 1, np.inf)
-        dist[unsure] = full_dist[:, 0]
-        ids[unsure] = full_ids[:, 0]
-    return dist, ids
+    voters = fallback_voters(state, rows, cfg)
+    stretch = np.array([1.0, 1.0, cfg.fallback_vertical_weight], dtype=np.float32)
+    centres = state.means[voters] * stretch
+    index = (KnnIndex(centres, cfg.backend, cfg.workers) if cache is None
+             else cache.sibling("fallback").index_for(centres)[0])
+    _, local = index.query(points * stretch, cfg.fallback_k, np.inf)
+    ids = voters[np.minimum(local, voters.size - 1)]
+    # recomputed from the current centres: a cached tree may be up to static_tolerance stale
+    dist = np.linalg.norm((points[:, None, :] - state.means[ids]) * stretch, axis=2)
+    voter_weights = state.opacities if cfg.opacity_weighted else None
+    probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
+    return probs, dist.min(axis=1)
 
 
 def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.ndarray,

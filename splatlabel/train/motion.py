@@ -235,20 +235,35 @@ def path_to_coeffs(path: np.ndarray, tau: float, poly_degree: int, fourier_degre
     return coeffs
 
 
-def alignment_cost(points: np.ndarray, frame: np.ndarray, times: np.ndarray, tau: float,
-                   path: np.ndarray, cap: float) -> float:
-    """Mean distance (capped at ``cap``) of each frame's points [P, 3] (frame int [P]), moved
-    back along ``path`` [D, 3] to τ, to those of the next frame of the track moved likewise,
-    and back (symmetric chamfer)."""
-    back = points - path_offset(path, times[frame] - tau)
-    present = np.unique(frame)
-    total, count = 0.0, 0
-    for f, g in zip(present[:-1], present[1:], strict=True):
-        for a, b in ((f, g), (g, f)):
-            dist, _ = cKDTree(back[frame == b]).query(back[frame == a], distance_upper_bound=cap)
-            total += float(np.minimum(dist, cap).sum())
-            count += len(dist)
-    return total / max(count, 1)
+class AlignmentCost:
+    """Mean distance (capped at ``cap``) of each frame's points, moved back along a path to τ, to
+    those of the next frame of the track moved likewise, and back (symmetric chamfer).
+
+    Built for one base path; ``__call__(delta)`` scores the base path with ``delta`` [3] added to
+    its velocity term. That moves frame f's points by −delta·(t_f − τ) (``path_offset`` is linear
+    in it), a rigid shift between any two frames, so each frame's KD-tree is built once and the
+    trials only query shifted points.
+    """
+
+    def __init__(self, points: np.ndarray, frame: np.ndarray, times: np.ndarray, tau: float,
+                 path: np.ndarray, cap: float):
+        """points [P, 3] of the track, frame int [P], times [F] normalised, path [D, 3]."""
+        back = points - path_offset(path, times[frame] - tau)
+        present = np.unique(frame)
+        self.cap = cap
+        self.clouds = [back[frame == f] for f in present]
+        self.trees = [cKDTree(cloud) for cloud in self.clouds]
+        self.dt = times[present] - tau  # [F'] each present frame's time from τ
+
+    def __call__(self, delta: np.ndarray) -> float:
+        total, count = 0.0, 0
+        for i in range(len(self.clouds) - 1):
+            for a, b in ((i, i + 1), (i + 1, i)):
+                shifted = self.clouds[a] + delta * (self.dt[b] - self.dt[a])
+                dist, _ = self.trees[b].query(shifted, distance_upper_bound=self.cap)
+                total += float(np.minimum(dist, self.cap).sum())
+                count += len(dist)
+        return total / max(count, 1)
 
 
 def refine_velocity(points: np.ndarray, frame: np.ndarray, times: np.ndarray, track: Track,
@@ -263,21 +278,23 @@ def refine_velocity(points: np.ndarray, frame: np.ndarray, times: np.ndarray, tr
     frame_dt = frame_step(times)
     stride = -(-len(points) // config.refine_max_points)  # ceil
     points, frame = points[::stride], frame[::stride]
-    path = track.path.copy()
-    step = config.refine_step * max(float(np.linalg.norm(path[0, :2])), 1e-6)
-    cost = alignment_cost(points, frame, times, track.tau, path, config.refine_cap)
+    alignment = AlignmentCost(points, frame, times, track.tau, track.path, config.refine_cap)
+    delta = np.zeros(3)  # added to the velocity term path[0]; only its horizontal part moves
+    step = config.refine_step * max(float(np.linalg.norm(track.path[0, :2])), 1e-6)
+    cost = alignment(delta)
     while step * frame_dt >= config.refine_tolerance:
         best = None
         for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            trial = path.copy()
-            trial[0, :2] += np.array([dx, dy]) * step
-            c = alignment_cost(points, frame, times, track.tau, trial, config.refine_cap)
+            trial = delta + np.array([dx, dy, 0.0]) * step
+            c = alignment(trial)
             if c < cost and (best is None or c < best[0]):
                 best = (c, trial)
         if best is None:
             step /= 2.0
         else:
-            cost, path = best
+            cost, delta = best
+    path = track.path.copy()
+    path[0] += delta
     return path
 
 

@@ -149,18 +149,35 @@ def library_extract_config(settings: ExtractConfig):
                                geometry_filter=settings.geometry_filter)
 
 
+def library_train_config(training: TrainingConfig):
+    """splatlabel.train's TrainConfig for the job's training settings: the named preset with the
+    job's seed, step override and ablation switches."""
+    from splatlabel.train.config import get_preset
+
+    config = dataclasses.replace(get_preset(training.preset), seed=training.seed)
+    if training.iterations is not None:
+        config = dataclasses.replace(
+            config, optim=dataclasses.replace(config.optim, steps=training.iterations))
+    if training.ablations:
+        switches = {name: True for name in training.ablations}
+        config = dataclasses.replace(
+            config, ablation=dataclasses.replace(config.ablation, **switches))
+    return config
+
+
 def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
     """The part of the config a stage's output depends on; only that enters its manifest hash.
 
     Keeping the parts separate means a changed voxel size re-runs extraction, not training. The
-    extract stage also hashes the library config it resolves to, so a store extracted before a
-    change of the library's extraction defaults is extracted again, not resumed as done.
+    train and extract stages also hash the library configs they resolve to, so a store made
+    before a change of a preset or of the library's defaults is redone, not resumed as done.
     """
     parts: dict[str, dict[str, Any]] = {
         "split": {"chunking": cfg.chunking},
         # the preset fixes the training cameras and resolution the soft labels are stored at
         "precompute": {"semantics": cfg.semantics, "preset": cfg.training.preset},
-        "train": {"training": dataclasses.replace(cfg.training, resume=True)},
+        "train": {"training": dataclasses.replace(cfg.training, resume=True),
+                  "library": library_train_config(cfg.training)},
         "stitch": {},
         "extract": {"extract": dataclasses.replace(cfg.extract, frames_per_batch=0),
                     "library": library_extract_config(cfg.extract)},

@@ -13,7 +13,12 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from .config import library_extract_config, stable_hash, stage_config_hash
+from .config import (
+    library_extract_config,
+    library_train_config,
+    stable_hash,
+    stage_config_hash,
+)
 from .stages import CACHE_ENV, StageContext, StageSpec
 from .store import sequence_layout, unit_dir
 
@@ -65,21 +70,8 @@ def semantic_source(ctx: StageContext):
 
 
 def train_preset(ctx: StageContext):
-    """The TrainConfig of the job: the named preset with the job's seed / step overrides."""
-    import dataclasses
-
-    from splatlabel.train.config import get_preset
-
-    training = ctx.config.training
-    config = dataclasses.replace(get_preset(training.preset), seed=training.seed)
-    if training.iterations is not None:
-        config = dataclasses.replace(
-            config, optim=dataclasses.replace(config.optim, steps=training.iterations))
-    if training.ablations:
-        switches = {name: True for name in training.ablations}
-        config = dataclasses.replace(
-            config, ablation=dataclasses.replace(config.ablation, **switches))
-    return config
+    """The TrainConfig of the job (see pipeline.config.library_train_config)."""
+    return library_train_config(ctx.config.training)
 
 
 def precompute_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:

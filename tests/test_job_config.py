@@ -93,3 +93,17 @@ def test_a_changed_library_extraction_default_re_runs_extraction_only(monkeypatc
     assert extract_config(SimpleNamespace(config=job())).points.fallback_k == 3
     assert stage_config_hash(job(), "extract") != before["extract"]
     assert stage_config_hash(job(), "train") == before["train"]
+
+
+def test_a_changed_training_preset_re_runs_training(monkeypatch):
+    import splatlabel.train.config as library
+
+    tiny = job(training=TrainingConfig(preset="tiny"))
+    before = {stage: stage_config_hash(tiny, stage) for stage in ("train", "extract")}
+    preset = library.PRESETS["tiny"]
+    steps = preset.optim.steps + 1
+    changed = dataclasses.replace(preset, optim=dataclasses.replace(preset.optim, steps=steps))
+    monkeypatch.setitem(library.PRESETS, "tiny", changed)
+    assert train_preset(SimpleNamespace(config=tiny)).optim.steps == steps
+    assert stage_config_hash(tiny, "train") != before["train"]
+    assert stage_config_hash(tiny, "extract") == before["extract"]

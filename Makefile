@@ -5,6 +5,8 @@ PY := $(VENV)/bin/python
 THREADS ?= 2
 # One pytest temp root per checkout, so runs in two checkouts never prune each other's files.
 PYTEST := OMP_NUM_THREADS=$(THREADS) $(PY) -m pytest -q -p no:cacheprovider --basetemp=.pytest-tmp
+# the slowest tests are listed after each run, so a CI log shows where its time goes
+DURATIONS := --durations=8
 
 .PHONY: setup demo test test-slow test-all lint clean
 
@@ -16,11 +18,11 @@ demo: setup
 
 # The default suite: CPU only, deterministic, a few minutes on 2 cores.
 test: setup
-	$(PYTEST)
+	$(PYTEST) $(DURATIONS)
 
 # The heavier tests (full tiny training, real `ray job submit`, long scenes); CI runs them too.
 test-slow: setup
-	$(PYTEST) -m slow
+	$(PYTEST) $(DURATIONS) -m slow
 
 test-all: setup
 	$(PYTEST) -m ""

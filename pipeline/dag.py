@@ -34,7 +34,7 @@ from .manifest import (
     record_error,
 )
 from .progress import ProgressDisplay, start_progress_actor
-from .stages import StageSpec, missing_requirement, remote_options, run_unit
+from .stages import StageSpec, missing_requirement, remote_options, run_unit, run_unit_in_task
 from .status import PLAN_FILE  # written under work/<seq>/ once the chunks are known
 from .store import Store, sequence_layout
 
@@ -189,7 +189,8 @@ class RayExecutor:
 
         self.ray = ray
         # max_calls can only be set where the remote function is made, not in .options()
-        self.remote = {False: ray.remote(run_unit), True: ray.remote(max_calls=1)(run_unit)}
+        self.remote = {False: ray.remote(run_unit_in_task),
+                       True: ray.remote(max_calls=1)(run_unit_in_task)}
         self.refs: dict[str, Any] = {}
         self.pending: dict[Any, str] = {}
         self.progress = start_progress_actor(seq)

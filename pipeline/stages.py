@@ -169,6 +169,28 @@ def once_marker(store: Store, seq: str) -> Callable[[str], bool]:
     return first_time
 
 
+def limit_threads_to_task_cpus() -> int:
+    """Give torch as many threads as the Ray task holds CPUs, and return that number.
+
+    Ray runs as many tasks on a node as it has CPUs. If each task takes every core (or inherits a
+    larger OMP_NUM_THREADS), they wait on each other's threads: two tiny chunks trained side by
+    side on 2 cores took 5x as long each as one alone (the demo under `ray job submit`).
+    """
+    import ray
+    import torch
+
+    cpus = max(1, int(ray.get_runtime_context().get_assigned_resources().get("CPU", 1)))
+    torch.set_num_threads(cpus)
+    return cpus
+
+
+def run_unit_in_task(spec: StageSpec, ctx_args: dict[str, Any],
+                     *input_results: UnitResult) -> UnitResult:
+    """`run_unit` as a Ray task body: threads limited to the task's CPUs first."""
+    limit_threads_to_task_cpus()
+    return run_unit(spec, ctx_args, *input_results)
+
+
 def run_unit(spec: StageSpec, ctx_args: dict[str, Any], *input_results: UnitResult) -> UnitResult:
     """Run one unit of a stage: skip, compute and commit, or record the failure. Never raises for
     an application error (the other chunks go on); a killed process is retried by Ray."""

@@ -219,6 +219,26 @@ def test_failed_chunk_resumes_to_identical_outputs(ray_local, fake_sequence, tmp
     assert "train/001: done" in text.getvalue() and "failed" in text.getvalue()  # the header
 
 
+def test_ray_tasks_take_as_many_torch_threads_as_they_hold_cpus(ray_local):
+    from pipeline.stages import limit_threads_to_task_cpus
+
+    @ray_local.remote(num_cpus=1)
+    def one():
+        import torch
+
+        torch.set_num_threads(4)  # what an inherited OMP_NUM_THREADS or a default would give
+        return limit_threads_to_task_cpus(), torch.get_num_threads()
+
+    @ray_local.remote(num_cpus=2)
+    def two():
+        import torch
+
+        return limit_threads_to_task_cpus(), torch.get_num_threads()
+
+    assert ray_local.get(one.remote()) == (1, 1)
+    assert ray_local.get(two.remote()) == (2, 2)
+
+
 def test_only_chunks_reruns_one_chunk(ray_local, fake_sequence, tmp_path):
     store = tmp_path / "only"
     run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")

@@ -15,6 +15,7 @@ import json
 import os
 import shutil
 import socket
+import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -174,13 +175,17 @@ def limit_threads_to_task_cpus() -> int:
 
     Ray runs as many tasks on a node as it has CPUs. If each task takes every core (or inherits a
     larger OMP_NUM_THREADS), they wait on each other's threads: two tiny chunks trained side by
-    side on 2 cores took 5x as long each as one alone (the demo under `ray job submit`).
+    side on 2 cores took 5x as long each as one alone (the demo under `ray job submit`). torch is
+    not imported here (a fresh worker would pay for it in stages that never use it): the
+    variable sets a later import, set_num_threads an earlier one.
     """
     import ray
-    import torch
 
     cpus = max(1, int(ray.get_runtime_context().get_assigned_resources().get("CPU", 1)))
-    torch.set_num_threads(cpus)
+    os.environ["OMP_NUM_THREADS"] = str(cpus)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(cpus)
     return cpus
 
 

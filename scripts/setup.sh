@@ -8,8 +8,10 @@ PYTHON=${PYTHON:-python3}
 VENV=${VENV:-.venv}
 TORCH_VERSION=${TORCH_VERSION:-2.13.0}
 
-# open3d needs libusb at import time (Debian package libusb-1.0-0).
-if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
+# open3d needs libusb at import time (Debian package libusb-1.0-0). grep reads all of ldconfig's
+# output: with `grep -q` ldconfig can die of SIGPIPE, and pipefail then reports the library
+# missing (a needless apt-get, which fails on a machine without network).
+if ! ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null; then
     SUDO=""
     [ "$(id -u)" -ne 0 ] && SUDO="sudo"
     echo "[setup] installing system package libusb-1.0-0"

@@ -231,12 +231,14 @@ def test_ray_tasks_take_as_many_torch_threads_as_they_hold_cpus(ray_local):
 
     @ray_local.remote(num_cpus=2)
     def two():
+        import os
+
         import torch
 
-        return limit_threads_to_task_cpus(), torch.get_num_threads()
+        return limit_threads_to_task_cpus(), torch.get_num_threads(), os.environ["OMP_NUM_THREADS"]
 
     assert ray_local.get(one.remote()) == (1, 1)
-    assert ray_local.get(two.remote()) == (2, 2)
+    assert ray_local.get(two.remote()) == (2, 2, "2")
 
 
 def test_only_chunks_reruns_one_chunk(ray_local, fake_sequence, tmp_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -172,20 +173,21 @@ def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
     train and extract stages also hash the library configs they resolve to, so a store made
     before a change of a preset or of the library's defaults is redone, not resumed as done.
     """
-    parts: dict[str, dict[str, Any]] = {
-        "split": {"chunking": cfg.chunking},
+    # built lazily: resolving the library configs (a preset deep copy) only for the stage asked
+    parts: dict[str, Callable[[], dict[str, Any]]] = {
+        "split": lambda: {"chunking": cfg.chunking},
         # the preset fixes the training cameras and resolution the soft labels are stored at
-        "precompute": {"semantics": cfg.semantics, "preset": cfg.training.preset},
-        "train": {"training": dataclasses.replace(cfg.training, resume=True),
-                  "library": library_train_config(cfg.training)},
-        "stitch": {},
-        "extract": {"extract": dataclasses.replace(cfg.extract, frames_per_batch=0),
-                    "library": library_extract_config(cfg.extract)},
-        "evaluate": {},
+        "precompute": lambda: {"semantics": cfg.semantics, "preset": cfg.training.preset},
+        "train": lambda: {"training": dataclasses.replace(cfg.training, resume=True),
+                          "library": library_train_config(cfg.training)},
+        "stitch": dict,
+        "extract": lambda: {"extract": dataclasses.replace(cfg.extract, frames_per_batch=0),
+                            "library": library_extract_config(cfg.extract)},
+        "evaluate": dict,
     }
     if stage not in parts:
         raise ConfigError(f"unknown stage {stage!r}")
-    return to_jsonable(parts[stage])
+    return to_jsonable(parts[stage]())
 
 
 def stage_config_hash(cfg: JobConfig, stage: str) -> str:

@@ -177,8 +177,13 @@ def stage_seconds(store: Path, seq_name: str) -> dict[str, float]:
 
 
 def run_splatlabel(run: LabellerRun, seq_dir: Path, store: Path, suite: Suite,
-                   flags: tuple[str, ...] = ()) -> LabellerRun:
-    """SplatLabel through jobs/label_sequence.py; its labels land in STORE/sequences/<seq>/."""
+                   flags: tuple[str, ...] = (), trained: Path | None = None) -> LabellerRun:
+    """SplatLabel through jobs/label_sequence.py; its labels land in STORE/sequences/<seq>/.
+
+    With `trained` (the store of a run that differs from this one only after training), the
+    store starts as a copy of its work units: the job's resume skips the stages whose settings
+    are unchanged (training) and redoes the rest.
+    """
     run.pred_dir = store / "sequences" / seq_dir.name
     reason = job_unavailable(flags)
     if reason is not None:
@@ -186,6 +191,8 @@ def run_splatlabel(run: LabellerRun, seq_dir: Path, store: Path, suite: Suite,
         return run
     if not suite.splatlabel.keep_stores:
         shutil.rmtree(store, ignore_errors=True)
+    if trained is not None and not store.exists() and (trained / "work").is_dir():
+        shutil.copytree(trained / "work", store / "work")
     result = run_python(job_args(seq_dir, store, suite, run.seed, flags),
                         store.parent / f"{store.name}.log")
     run.seconds, run.stages = result.seconds, stage_seconds(store, seq_dir.name)
@@ -279,8 +286,9 @@ def label_scene(spec: SceneSpec, suite: Suite, labellers: tuple[str, ...], work:
         for k, variant in enumerate(variants):
             run = LabellerRun("splatlabel", f"splatlabel {variant.name}", out, role="ablation",
                               seed=seeds[0], variant=variant.name, frames=len(seq))
+            trained = None if variant.retrains else out / f"store-seed{seeds[0]}"
             scene.runs.append(run_splatlabel(run, seq_dir, out / f"store-ablation{k}", suite,
-                                             variant.flags))
+                                             variant.flags, trained))
     tracks = scene_tracks(seq_dir)
     for k, run in enumerate(scene.runs):
         if run.ok:
@@ -642,6 +650,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keep-stores", action="store_true", help="continue SplatLabel runs from their "
                    "stores (the job skips what it finished) instead of starting them afresh")
     p.add_argument("--max-scenes", type=int, help="only the first N scenes of the suite")
+    p.add_argument("--scenes", type=parse_list, help="only these scenes of the suite, by name "
+                   "(comma list; ablations run on the first of them)")
     p.add_argument("--rerender", action="store_true", help="only re-write report.md and "
                    "report.json from OUT/report.json of a finished run (figures are kept)")
     return p
@@ -663,8 +673,19 @@ def configure(args: argparse.Namespace) -> tuple[Suite, tuple[str, ...]]:
     s = replace(s, seeds=seeds, iterations=args.iterations or s.iterations,
                 preset=args.preset or s.preset, inline=args.job_inline or s.inline,
                 keep_stores=args.keep_stores)
-    scenes = suite.scenes[:args.max_scenes] if args.max_scenes else suite.scenes
-    return replace(suite, splatlabel=s, scenes=scenes), labellers
+    return replace(suite, splatlabel=s, scenes=chosen_scenes(suite, args)), labellers
+
+
+def chosen_scenes(suite: Suite, args: argparse.Namespace) -> tuple:
+    """The suite's scenes that --scenes names (all by default), then the first --max-scenes."""
+    scenes = suite.scenes
+    if args.scenes:
+        unknown = set(args.scenes) - {s.name for s in scenes}
+        if unknown:
+            raise ConfigError(f"--scenes: suite {suite.name} has no scene {sorted(unknown)}; "
+                              f"it has {[s.name for s in scenes]}")
+        scenes = tuple(s for s in scenes if s.name in args.scenes)
+    return scenes[:args.max_scenes] if args.max_scenes else scenes
 
 
 def run_suite(suite: Suite, labellers: tuple[str, ...], out: Path, ablations: bool) -> dict:

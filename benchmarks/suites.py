@@ -73,6 +73,7 @@ class AblationVariant:
 
     name: str  # row name in the report
     flags: tuple[str, ...]  # extra arguments of jobs/label_sequence.py; flags[0] must be offered
+    retrains: bool = True  # False: only extraction changes, so the full run's trained store is reused
 
 
 ORACLE_NOTE = ("2D soft labels: the oracle source (ground truth + `realistic` noise), the same for "
@@ -114,7 +115,7 @@ ABLATIONS: tuple[AblationVariant, ...] = (
     AblationVariant("−virtual depth", ("--ablation", "no_virtual_depth")),
     AblationVariant("−gated mask", ("--ablation", "no_gated_mask")),
     AblationVariant("−coupled lifespan", ("--ablation", "no_coupled_lifespan")),
-    AblationVariant("−geometry filter", ("--no-geometry-filter",)),
+    AblationVariant("−geometry filter", ("--no-geometry-filter",), retrains=False),
 )
 
 

@@ -73,7 +73,7 @@ class AblationVariant:
 
     name: str  # row name in the report
     flags: tuple[str, ...]  # extra arguments of jobs/label_sequence.py; flags[0] must be offered
-    retrains: bool = True  # False: only extraction changes, so the full run's trained store is reused
+    retrains: bool = True  # False: only extraction changes; the full run's trained store is reused
 
 
 ORACLE_NOTE = ("2D soft labels: the oracle source (ground truth + `realistic` noise), the same for "

@@ -641,7 +641,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="report directory (work files inside)")
     p.add_argument("--labellers", type=parse_list, help=f"comma list of {','.join(LABELLERS)} "
                    "(default: the suite's)")
-    p.add_argument("--ablations", action="store_true", help="also run the ablation variants")
+    p.add_argument("--ablations", nargs="?", const=("all",), type=parse_list, metavar="KEYS",
+                   help="also run the ablation variants: all, or a comma list of "
+                   f"{','.join(ablation_key(v) for v in ABLATIONS)}")
     p.add_argument("--seeds", type=parse_list, help="SplatLabel training seeds, e.g. 0,1,2 "
                    "(default: the suite's)")
     p.add_argument("--iterations", type=int, help="override the training preset's steps")
@@ -688,13 +690,33 @@ def chosen_scenes(suite: Suite, args: argparse.Namespace) -> tuple:
     return scenes[:args.max_scenes] if args.max_scenes else scenes
 
 
-def run_suite(suite: Suite, labellers: tuple[str, ...], out: Path, ablations: bool) -> dict:
+def ablation_key(variant: AblationVariant) -> str:
+    """Command-line name of a variant: "−virtual depth" -> no-virtual-depth."""
+    return variant.name.replace("−", "no ").strip().replace(" ", "-")
+
+
+def chosen_ablations(keys: tuple[str, ...] | None) -> tuple[AblationVariant, ...]:
+    """The variants --ablations names (none without the flag, every one for `all`)."""
+    if not keys:
+        return ()
+    if tuple(keys) == ("all",):
+        return ABLATIONS
+    by_key = {ablation_key(v): v for v in ABLATIONS}
+    unknown = set(keys) - set(by_key)
+    if unknown:
+        raise ConfigError(f"--ablations: no variant {sorted(unknown)}; "
+                          f"choose from {sorted(by_key)}")
+    return tuple(v for k, v in by_key.items() if k in keys)
+
+
+def run_suite(suite: Suite, labellers: tuple[str, ...], out: Path,
+              ablations: tuple[AblationVariant, ...]) -> dict:
     """Run every scene of the suite and write the report."""
     start = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     scenes = []
     for k, spec in enumerate(suite.scenes):
-        variants = ABLATIONS if ablations and k < suite.ablation_scenes else ()
+        variants = ablations if k < suite.ablation_scenes else ()
         scene = label_scene(spec, suite, labellers, out / "work", variants)
         scene_figures(scene, out)
         scenes.append(scene)
@@ -709,7 +731,7 @@ def main(argv: list[str] | None = None) -> int:
             scenes, seconds = load_report(suite, args.out / "report.json")
             write_report(suite, scenes, args.out, seconds)
         else:
-            run_suite(suite, labellers, args.out, args.ablations)
+            run_suite(suite, labellers, args.out, chosen_ablations(args.ablations))
     except (ConfigError, DataError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

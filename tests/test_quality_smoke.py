@@ -12,6 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import quality  # noqa: E402
 from suites import SMOKE, TARGETS  # noqa: E402
+from splatlabel.errors import ConfigError  # noqa: E402
 
 
 def read_report(out: Path) -> tuple[str, dict]:
@@ -131,16 +132,35 @@ def test_every_ablation_variant_reaches_the_job_config(tmp_path):
         assert quality.job_unavailable(variant.flags) is None, variant.name
 
 
+def test_ablations_are_chosen_by_key():
+    assert quality.chosen_ablations(None) == ()
+    assert quality.chosen_ablations(("all",)) == quality.ABLATIONS
+    picked = quality.chosen_ablations(("no-geometry-filter", "hard-labels"))
+    assert [v.name for v in picked] == ["hard labels", "−geometry filter"]
+    with pytest.raises(ConfigError, match="no-virtual-depth"):
+        quality.chosen_ablations(("virtual-depth",))
+
+
 @pytest.mark.slow
 def test_smoke_suite_with_splatlabel(tmp_path):
-    # Without --ablations: five more jobs would add about 5 minutes to CI for the code paths
-    # that the test above and the unit tests of the table already cover.
+    # Of the ablations only the geometry filter: it re-extracts the full run's trained model.
+    # The four training variants would add about 4 minutes to CI for the code paths that the
+    # test above and the unit tests of the table already cover.
     out = tmp_path / "smoke"
     assert quality.main(["--suite", "smoke", "--out", str(out), "--iterations", "40",
-                         "--job-inline"]) == 0
+                         "--job-inline", "--ablations", "no-geometry-filter"]) == 0
     markdown, report = read_report(out)
     runs = {r["name"]: r for r in report["scenes"][SMOKE.scenes[0].name]["runs"]}
     assert runs[quality.FULL]["status"] == "ok", runs[quality.FULL]["status"]
     assert 0 < runs[quality.FULL]["headline"]["mIoU-19"] <= 100
     assert "train" in runs[quality.FULL]["stages"]
-    assert report["ablations"] == [] and "not requested (--ablations)" in markdown
+    [ablation] = report["ablations"]
+    assert ablation["variant"] == "−geometry filter" and "degraded" in ablation
+    work = out / "work" / SMOKE.scenes[0].name
+    trained = sorted((work / "store-seed0" / "work").glob("*/train/*/_manifest.json"))
+    reused = sorted((work / "store-ablation0" / "work").glob("*/train/*/_manifest.json"))
+    # the variant's job resumed the copied training: its train manifests are the full run's
+    assert trained and [m.read_bytes() for m in reused] == [m.read_bytes() for m in trained]
+    extracts = [sorted((work / s / "work").glob("*/extract/*/_manifest.json"))
+                for s in ("store-seed0", "store-ablation0")]
+    assert extracts[0] and extracts[0][0].read_bytes() != extracts[1][0].read_bytes()

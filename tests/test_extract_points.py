@@ -23,6 +23,7 @@ from splatlabel.extract.handmade import box_cloud, gaussian_set
 from splatlabel.extract.stitch import concatenate_states
 
 CAR, ROAD, BUILDING = 0, 8, 12  # class indices
+WITH_PROBS = replace(DEFAULT, points=replace(DEFAULT.points, keep_probs=True))
 CAR_RAW, ROAD_RAW, BUILDING_RAW = (int(index_to_raw(np.array([c]))[0])
                                    for c in (CAR, ROAD, BUILDING))
 
@@ -40,8 +41,38 @@ def test_points_inside_a_blob_get_its_class_with_high_confidence():
     raw, confidence, probs = label_points(state, points, np.eye(4), DEFAULT)
     assert raw.tolist() == [CAR_RAW, CAR_RAW, BUILDING_RAW, BUILDING_RAW]
     assert raw.dtype == np.uint32 and confidence.dtype == np.float32
-    assert np.all(confidence > 0.85)
+    # 0.14 m from its nearest Gaussian, the second point keeps exp(-0.14) of it
+    assert np.all(confidence > 0.8)
     assert probs is None
+
+
+def test_a_point_amid_disagreeing_voters_is_less_confident_than_one_amid_agreeing_ones():
+    # Eight voters at the same distance: 5 sure of car and 3 sure of building, or 8 that
+    # each hold the mean of those. The voted distribution (and its entropy) is the same; only
+    # the first is a boundary where one confident group barely outvotes another.
+    ring = np.array([[np.cos(a), np.sin(a), 0.0] for a in np.linspace(0, 2 * np.pi, 8,
+                                                                       endpoint=False)])
+    ring = (0.3 * ring).astype(np.float32)
+    split = gaussian_set(ring, np.array([CAR] * 5 + [BUILDING] * 3))
+    even = replace(split, sem_probs=np.tile(split.sem_probs.mean(axis=0), (8, 1)))
+    point = np.zeros((1, 3))
+    _, conf_split, probs_split = label_points(split, point, np.eye(4), WITH_PROBS)
+    _, conf_even, probs_even = label_points(even, point, np.eye(4), WITH_PROBS)
+    np.testing.assert_allclose(probs_split, probs_even, atol=1e-6)  # same vote, same entropy
+    assert conf_split[0] < conf_even[0] - 0.1
+    off = replace(WITH_PROBS, points=replace(WITH_PROBS.points, consensus=False))
+    assert label_points(split, point, np.eye(4), off)[1] == pytest.approx(
+        label_points(even, point, np.eye(4), off)[1])
+
+
+def test_a_point_farther_from_its_voters_is_less_confident():
+    state = two_blobs(gap=4.0)
+    near, far = np.array([[0.5, 0.0, 0.0]]), np.array([[1.3, 0.0, 0.0]])  # beside the car blob
+    (_, conf_near, _), (_, conf_far, _) = (label_points(state, p, np.eye(4), DEFAULT)
+                                           for p in (near, far))
+    assert DEFAULT.points.low_band < conf_far[0] < conf_near[0]
+    off = replace(DEFAULT, points=replace(DEFAULT.points, distance_decay=0.0))
+    assert label_points(state, far, np.eye(4), off)[1][0] > conf_far[0]
 
 
 def test_points_between_two_classes_are_less_confident():
@@ -190,8 +221,10 @@ def test_points_whose_near_gaussians_no_camera_saw_get_low_confidence():
     road = blob + np.array([2.0, 0.0, 0.0], np.float32)
     state = concatenate_states(building, uninformed(gaussian_set(road, ROAD)))
     points = np.array([[2.0, 0.0, 0.0], [-0.2, 0.0, 0.0]])
-    raw, confidence, _ = label_points(state, points, np.eye(4), DEFAULT)
-    off = replace(DEFAULT, points=replace(DEFAULT.points, informed_share=False))
+    # without the distance decay, which alone would make the 1.5 m vote unsure
+    base = replace(DEFAULT, points=replace(DEFAULT.points, distance_decay=0.0))
+    raw, confidence, _ = label_points(state, points, np.eye(4), base)
+    off = replace(base, points=replace(base.points, informed_share=False))
     raw_off, confidence_off, _ = label_points(state, points, np.eye(4), off)
     assert raw.tolist() == raw_off.tolist() == [BUILDING_RAW] * 2  # labels never change
     low = DEFAULT.points.low_band
@@ -199,9 +232,9 @@ def test_points_whose_near_gaussians_no_camera_saw_get_low_confidence():
     assert confidence[1] == pytest.approx(confidence_off[1])  # seen point: share 1
     from splatlabel.extract.knn import StaticTreeCache
 
-    cache = StaticTreeCache(DEFAULT.points)
+    cache = StaticTreeCache(base.points)
     for _ in range(2):  # the usable set has its own cached tree: no rebuild on frame 2
-        cached = label_points(state, points, np.eye(4), DEFAULT, cache=cache)
+        cached = label_points(state, points, np.eye(4), base, cache=cache)
         np.testing.assert_allclose(cached[1], confidence, atol=1e-6)
     assert (cache.builds, cache.sibling("usable").builds) == (1, 1)
 

@@ -39,6 +39,8 @@ class PointLabelConfig:
     keep_probs: bool = False  # also return / write the voted per-point distribution [N, K]
     informed_share: bool = True  # confidence x the informed Gaussians' share of the vote weight
     # among all usable ones: a point whose nearest Gaussians no camera saw gets low confidence
+    consensus: bool = True  # confidence x the vote weight of voters whose own class wins
+    distance_decay: float = 1.0  # metres; confidence x exp(-d / this), d = nearest voter (0: off)
     static_mask_threshold: float = 0.5  # motion mask below this: static, tree kept across frames
     static_tolerance: float = 1e-3  # metres a static centre may move before its tree is rebuilt
 
@@ -78,6 +80,8 @@ class StitchConfig:
     """How frames shared by two consecutive chunks are labelled."""
 
     mode: str = "blend"  # "central": the chunk where the frame is most central; "blend": merge
+    consensus: bool = True  # confidence x the vote weight of voters whose own class wins
+    distance_decay: float = 1.0  # metres; confidence x exp(-d / this), d = nearest voter (0: off)
     static_mask_threshold: float = 0.5  # motion mask below this = static (merged across chunks)
     merge_radius: float = 0.15  # metres; static Gaussians of two chunks closer than this are one
     align_iterations: int = 2  # rounds of translation alignment of the static overlap
@@ -117,6 +121,9 @@ def validate(config: ExtractConfig) -> None:
         raise ConfigError(
             "points.fallback_k and points.fallback_vertical_weight must be >= 1, got "
             f"{config.points.fallback_k}, {config.points.fallback_vertical_weight}")
+    if config.points.distance_decay < 0:
+        raise ConfigError("points.distance_decay must be >= 0 (0 = off), got "
+                          f"{config.points.distance_decay}")
     if not 0.0 < config.points.low_band < 1.0:
         raise ConfigError(f"points.low_band must lie in (0, 1), got {config.points.low_band}")
     if config.points.backend not in ("scipy", "open3d"):

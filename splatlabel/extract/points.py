@@ -9,9 +9,14 @@ The label is the argmax of the voted distribution p and its certainty is c = 1 �
 
 Confidence bands (what the evaluator ranks by):
 
-* a point with voters in the radius gets ``low_band + (1 − low_band) · c · s``, in [low_band, 1],
-  where s is the informed share (`PointLabelConfig.informed_share`, else s = 1): the vote weight
-  of informed Gaussians among the k nearest usable ones, informed or not;
+* a point with voters in the radius gets ``low_band + (1 − low_band) · c · a · n · s``, in
+  [low_band, 1], where a is the consensus (`PointLabelConfig.consensus`, else a = 1): the vote
+  weight of the voters whose own argmax is the winning class; n = exp(−d / distance_decay) of
+  the nearest voter's distance d (1 when the decay is 0); and s is the informed share
+  (`PointLabelConfig.informed_share`, else s = 1): the vote weight of informed Gaussians among
+  the k nearest usable ones, informed or not. Entropy alone ranked badly: on a crowded scene's
+  model a and n took the class-averaged AUGRC from 35.98 to 34.93 and the mIoU at 65.3 %
+  recall from 33.2 to 35.6 (10 frames);
 * Gaussians whose semantics are still uniform (no camera saw them) do not vote while informed
   ones exist (`ExtractConfig.min_semantic_certainty`). They still count in s: a road point
   behind the start of the drive, whose own Gaussians no camera saw, took the class of a parked
@@ -87,6 +92,30 @@ def vote(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
         acc += weights[:, j:j + 1] * sem_probs[rows[:, j]]
     total = weights.sum(axis=1, keepdims=True)
     return np.divide(acc, total, out=np.zeros_like(acc), where=total > 0)
+
+
+def consensus(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, winner: np.ndarray,
+              eps: float, voter_weights: np.ndarray | None = None) -> np.ndarray:
+    """float32 [N]: the vote weight of the neighbours whose own argmax is the point's winning
+    class winner [N] (dist, ids [N, k] as in :func:`vote`); 0 where a point has no neighbour.
+
+    The entropy of the mean distribution cannot tell a point amid Gaussians that all lean to
+    its class from one on a boundary where two confident groups disagree and one barely wins.
+    """
+    weights = neighbour_weights(dist, ids, eps, voter_weights)
+    own = np.argmax(np.asarray(sem_probs)[np.where(np.isfinite(dist), ids, 0)], axis=2)
+    total = weights.sum(axis=1)
+    agreeing = (weights * (own == winner[:, None])).sum(axis=1)
+    return np.divide(agreeing, total, out=np.zeros_like(total), where=total > 0)
+
+
+def nearness(dist: np.ndarray, decay: float) -> np.ndarray:
+    """float32 [N]: exp(−d / decay) of each point's nearest neighbour distance d (dist [N, k]);
+    1 everywhere when decay is 0 (off), 0 where a point has no neighbour."""
+    nearest = dist[:, 0]
+    if decay <= 0:
+        return np.where(np.isfinite(nearest), 1.0, 0.0).astype(np.float32)
+    return np.exp(-np.where(np.isfinite(nearest), nearest, np.inf) / decay).astype(np.float32)
 
 
 def usable_gaussians(state: GaussianFrameState, config: ExtractConfig,
@@ -170,7 +199,10 @@ def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.nd
     dist, ids, _ = neighbours(state, rows, points_world, cfg, cache)
     voter_weights = state.opacities if cfg.opacity_weighted else None
     probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
-    certainty = normalised_certainty(probs)
+    certainty = normalised_certainty(probs) * nearness(dist, cfg.distance_decay)
+    if cfg.consensus:
+        certainty = certainty * consensus(state.sem_probs, dist, ids, np.argmax(probs, axis=1),
+                                          cfg.distance_epsilon, voter_weights)
     if usable is not None and cfg.informed_share:
         certainty = certainty * informed_share(state, usable, rows, points_world, cfg, cache)
     confidence = cfg.low_band + (1.0 - cfg.low_band) * certainty

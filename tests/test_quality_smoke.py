@@ -12,6 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import quality  # noqa: E402
 from suites import SMOKE, TARGETS  # noqa: E402
+
 from splatlabel.errors import ConfigError  # noqa: E402
 
 

@@ -116,6 +116,8 @@ ABLATIONS: tuple[AblationVariant, ...] = (
     AblationVariant("−gated mask", ("--ablation", "no_gated_mask")),
     AblationVariant("−coupled lifespan", ("--ablation", "no_coupled_lifespan")),
     AblationVariant("−geometry filter", ("--no-geometry-filter",), retrains=False),
+    # not in the paper: its confidence is the entropy alone
+    AblationVariant("−view check", ("--no-view-check",), retrains=False),
 )
 
 

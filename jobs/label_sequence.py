@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also write per-point class probabilities (Parquet)")
     ex.add_argument("--no-geometry-filter", action="store_true",
                     help="keep Gaussians without LiDAR support (the paper's ablation)")
+    ex.add_argument("--no-view-check", action="store_true",
+                    help="point confidence from the Gaussians alone, not cross-checked with the "
+                    "chunk's 2D soft labels (the paper's entropy confidence)")
     ex.add_argument("--occupancy-geometry", choices=OCCUPANCY_GEOMETRIES, default="lidar",
                     help="occupied voxels: the chunk's LiDAR returns the 4D model keeps at the "
                     "frame's time (lidar, default) or voxel centres inside Gaussians (gaussians)")
@@ -129,6 +132,7 @@ def job_config(args: argparse.Namespace, sequence: str) -> JobConfig:
                               frames_per_batch=args.frames_per_batch,
                               keep_probabilities=args.keep_probabilities,
                               geometry_filter=not args.no_geometry_filter,
+                              view_check=not args.no_view_check,
                               occupancy_geometry=args.occupancy_geometry),
         cluster=ClusterConfig(address=args.address, num_cpus=args.num_cpus,
                               train_gpus=args.train_gpus, max_retries=args.max_retries),

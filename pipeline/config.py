@@ -58,6 +58,7 @@ class ExtractConfig:
     frames_per_batch: int = 8  # frames per extract task (tasks of one chunk run in parallel)
     keep_probabilities: bool = False  # also write per-point probabilities as Parquet
     geometry_filter: bool = True  # False = the paper's "- geometry filter" ablation
+    view_check: bool = True  # confidence cross-checked with the chunk's 2D soft labels
     occupancy_geometry: str = "lidar"  # "lidar" (chunk LiDAR kept by the model) or "gaussians"
 
     def __post_init__(self) -> None:
@@ -140,13 +141,14 @@ def stable_hash(value: Any) -> str:
 
 def library_extract_config(settings: ExtractConfig):
     """splatlabel.extract's config for the job's extraction settings: the library's defaults with
-    the job's voxel size, probability output, occupancy geometry and geometry filter."""
+    the job's voxel size, probability output, occupancy geometry, geometry filter and view check."""
     from splatlabel.extract import DEFAULT, with_voxel_size
 
     config = with_voxel_size(DEFAULT, settings.voxel_size)
     points = dataclasses.replace(config.points, keep_probs=settings.keep_probabilities)
     occupancy = dataclasses.replace(config.occupancy, geometry=settings.occupancy_geometry)
-    return dataclasses.replace(config, points=points, occupancy=occupancy,
+    view_check = dataclasses.replace(config.view_check, enabled=settings.view_check)
+    return dataclasses.replace(config, points=points, occupancy=occupancy, view_check=view_check,
                                geometry_filter=settings.geometry_filter)
 
 

@@ -98,7 +98,9 @@ def plan_chunk_units(split_meta: dict[str, Any], cfg: JobConfig) -> list[UnitPla
                 stage, f"{base}-b{k // batch:03d}",
                 {"chunk": holders[0], "chunks": [chunks[h] for h in holders],
                  "frames": frames[k:k + batch]},
-                tuple(f"train/{chunk_name(h)}" for h in holders), holders))
+                # precompute: the soft labels that cross-check the point confidence
+                tuple(f"{stage}/{chunk_name(h)}" for stage in ("train", "precompute")
+                      for h in holders), holders))
     units += sorted(labelling, key=lambda u: (u.chunks, u.stage, u.unit))
     if split_meta.get("has_gt") and cfg.evaluate and cfg.only_chunks is None:
         units.append(UnitPlan("evaluate", SPLIT_UNIT, {}, tuple(u.key for u in labelling)))

@@ -7,6 +7,7 @@ Store paths are relative to the store root (see pipeline/store.py for the layout
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -102,18 +103,24 @@ def checkpoint_dir(ctx: StageContext, inputs_digest: str) -> Path:
     return Path(os.environ.get(CACHE_ENV, Path.home() / ".cache" / "splatlabel")) / "ckpt" / key
 
 
+def precomputed_semantics(ctx: StageContext, precomputed):
+    """The soft labels a precompute unit wrote (manifest `precomputed`), as a parquet source."""
+    from splatlabel.semantics import get_source
+
+    semantics_file = next(r for r in precomputed.files if r.endswith(SEMANTICS_FILE))
+    return get_source("parquet", store=str(ctx.fetch(semantics_file)))
+
+
 def train_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     """Fit the chunk's 4D Gaussians; report iteration and loss to the progress actor."""
     from splatlabel.data import open_sequence
-    from splatlabel.semantics import get_source
     from splatlabel.train import load_chunk_data, train_chunk
 
     seq = open_sequence(ctx.sequence_dir())
     chunk = library_chunk(seq, {"index": ctx.params["chunk"], **ctx.params})
     config = train_preset(ctx)
     (precomputed,) = inputs.values()
-    semantics_file = next(r for r in precomputed.files if r.endswith(SEMANTICS_FILE))
-    semantics = get_source("parquet", store=str(ctx.fetch(semantics_file)))
+    semantics = precomputed_semantics(ctx, precomputed)
     data = load_chunk_data(seq, chunk, semantics, cams=tuple(config.data.cams),
                            image_scale=config.data.image_scale,
                            lidar_stride=config.data.lidar_stride)
@@ -155,6 +162,20 @@ def chunk_part(ctx: StageContext, seq, info: dict[str, int], inputs: dict, confi
     return ChunkPart(chunk, model.state_at, support, lidar)
 
 
+def with_view_labels(ctx: StageContext, seq, jobs: list, inputs: dict, config) -> list:
+    """The jobs with their points' class voted by the camera views of the first chunk holding
+    them, from the soft labels that chunk was trained on (its precompute output, which holds
+    the training cameras only)."""
+    from splatlabel.extract import view_labels
+
+    info = ctx.params["chunks"][0]
+    source = precomputed_semantics(ctx, inputs[f"precompute/{info['index']:03d}"])
+    labels = view_labels(seq, source, range(info["start"], info["stop"]),
+                         [job.index for job in jobs], config.view_check.voting,
+                         cams=tuple(train_preset(ctx).data.cams))
+    return [dataclasses.replace(job, view_labels=labels[job.index]) for job in jobs]
+
+
 def label_frames_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     """Point labels and occupancy of a batch of frames, from the model(s) of the chunk(s) holding
     them (one chunk: extract; an overlap: stitch, blended by splatlabel.extract.StitchedStates)."""
@@ -165,9 +186,11 @@ def label_frames_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     config = extract_config(ctx)
     parts = [chunk_part(ctx, seq, info, inputs, config) for info in ctx.params["chunks"]]
     outputs = sequence_layout(ctx.seq)["outputs"]
+    jobs = frame_jobs(seq, ctx.params["frames"])
+    if config.view_check.enabled and "points" in ctx.config.extract.outputs:
+        jobs = with_view_labels(ctx, seq, jobs, inputs, config)
     summaries = extract_frames(
-        StitchedStates(parts, config), frame_jobs(seq, ctx.params["frames"]),
-        ctx.output_dir(outputs), config, support=None,
+        StitchedStates(parts, config), jobs, ctx.output_dir(outputs), config, support=None,
         points="points" in ctx.config.extract.outputs,
         occupancy="occupancy" in ctx.config.extract.outputs)
     ctx.collect(outputs)

@@ -41,8 +41,7 @@ def test_points_inside_a_blob_get_its_class_with_high_confidence():
     raw, confidence, probs = label_points(state, points, np.eye(4), DEFAULT)
     assert raw.tolist() == [CAR_RAW, CAR_RAW, BUILDING_RAW, BUILDING_RAW]
     assert raw.dtype == np.uint32 and confidence.dtype == np.float32
-    # 0.14 m from its nearest Gaussian, the second point keeps exp(-0.14) of it
-    assert np.all(confidence > 0.8)
+    assert np.all(confidence > 0.85)
     assert probs is None
 
 
@@ -65,15 +64,19 @@ def test_a_point_amid_disagreeing_voters_is_less_confident_than_one_amid_agreein
         label_points(even, point, np.eye(4), off)[1])
 
 
-def test_a_point_farther_from_its_voters_is_less_confident():
-    state = two_blobs(gap=4.0)
-    near, far = np.array([[0.5, 0.0, 0.0]]), np.array([[1.3, 0.0, 0.0]])  # beside the car blob
-    (_, conf_near, _), (_, conf_far, _) = (label_points(state, p, np.eye(4), DEFAULT)
-                                           for p in (near, far))
-    assert DEFAULT.points.low_band < conf_far[0] < conf_near[0]
-    off = replace(DEFAULT, points=replace(DEFAULT.points, distance_decay=0.0))
-    assert label_points(state, far, np.eye(4), off)[1][0] > conf_far[0]
-
+def test_the_views_cross_check_lowers_confidence_where_they_disagree_and_never_a_label():
+    state = two_blobs()
+    points = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [2.0, 0.0, 0.0]])
+    raw, alone, _ = label_points(state, points, np.eye(4), DEFAULT)
+    views = np.array([CAR, BUILDING, -1])  # agrees, names another class, never saw the point
+    raw_checked, checked, _ = label_points(state, points, np.eye(4), DEFAULT, view_labels=views)
+    assert raw_checked.tolist() == raw.tolist()
+    low, factor = DEFAULT.points.low_band, DEFAULT.view_check.disagree_factor
+    assert checked[0] == pytest.approx(alone[0])
+    np.testing.assert_allclose(checked[1:] - low, factor * (alone[1:] - low), rtol=1e-5)
+    off = replace(DEFAULT, view_check=replace(DEFAULT.view_check, enabled=False))
+    np.testing.assert_allclose(label_points(state, points, np.eye(4), off,
+                                            view_labels=views)[1], alone)
 
 def test_points_between_two_classes_are_less_confident():
     state = two_blobs(gap=1.2)
@@ -221,10 +224,8 @@ def test_points_whose_near_gaussians_no_camera_saw_get_low_confidence():
     road = blob + np.array([2.0, 0.0, 0.0], np.float32)
     state = concatenate_states(building, uninformed(gaussian_set(road, ROAD)))
     points = np.array([[2.0, 0.0, 0.0], [-0.2, 0.0, 0.0]])
-    # without the distance decay, which alone would make the 1.5 m vote unsure
-    base = replace(DEFAULT, points=replace(DEFAULT.points, distance_decay=0.0))
-    raw, confidence, _ = label_points(state, points, np.eye(4), base)
-    off = replace(base, points=replace(base.points, informed_share=False))
+    raw, confidence, _ = label_points(state, points, np.eye(4), DEFAULT)
+    off = replace(DEFAULT, points=replace(DEFAULT.points, informed_share=False))
     raw_off, confidence_off, _ = label_points(state, points, np.eye(4), off)
     assert raw.tolist() == raw_off.tolist() == [BUILDING_RAW] * 2  # labels never change
     low = DEFAULT.points.low_band
@@ -232,9 +233,9 @@ def test_points_whose_near_gaussians_no_camera_saw_get_low_confidence():
     assert confidence[1] == pytest.approx(confidence_off[1])  # seen point: share 1
     from splatlabel.extract.knn import StaticTreeCache
 
-    cache = StaticTreeCache(base.points)
+    cache = StaticTreeCache(DEFAULT.points)
     for _ in range(2):  # the usable set has its own cached tree: no rebuild on frame 2
-        cached = label_points(state, points, np.eye(4), base, cache=cache)
+        cached = label_points(state, points, np.eye(4), DEFAULT, cache=cache)
         np.testing.assert_allclose(cached[1], confidence, atol=1e-6)
     assert (cache.builds, cache.sibling("usable").builds) == (1, 1)
 

@@ -135,10 +135,12 @@ def test_plan_has_every_stage_and_frame_once(fake_sequence, tmp_path):
     frames = sorted(f for u in plan if u.stage in ("extract", "stitch")
                     for f in u.params["frames"])
     assert frames == list(range(18))
-    assert next(u for u in plan if u.key == "extract/000-b000").inputs == ("train/000",)
+    # the model, and the soft labels that cross-check its point confidence
+    assert (next(u for u in plan if u.key == "extract/000-b000").inputs
+            == ("train/000", "precompute/000"))
     stitch = next(u for u in plan if u.stage == "stitch")
     assert stitch.key == "stitch/000-001-b000" and stitch.params["frames"] == [8, 9]
-    assert stitch.inputs == ("train/000", "train/001")
+    assert stitch.inputs == ("train/000", "train/001", "precompute/000", "precompute/001")
 
 
 def test_train_task_options_name_gpu_and_fresh_process(fake_sequence, tmp_path):

@@ -126,16 +126,19 @@ def test_every_ablation_variant_reaches_the_job_config(tmp_path):
         args = parser.parse_args(quality.job_args(tmp_path, tmp_path / "store", SMOKE, 0,
                                                   variant.flags)[1:])
         cfg = label_sequence.job_config(args, str(tmp_path))
+        switched_off = {"--no-geometry-filter": "geometry_filter", "--no-view-check": "view_check"}
         if variant.flags[0] == "--ablation":
             assert cfg.training.ablations == (variant.flags[1],), variant.name
         else:
-            assert not cfg.extract.geometry_filter and not cfg.training.ablations, variant.name
+            assert not getattr(cfg.extract, switched_off[variant.flags[0]]), variant.name
+            assert not cfg.training.ablations and not variant.retrains, variant.name
         assert quality.job_unavailable(variant.flags) is None, variant.name
 
 
 def test_ablations_are_chosen_by_key():
     assert quality.chosen_ablations(None) == ()
     assert quality.chosen_ablations(("all",)) == quality.ABLATIONS
+    assert quality.ablation_key(quality.ABLATIONS[-1]) == "no-view-check"
     picked = quality.chosen_ablations(("no-geometry-filter", "hard-labels"))
     assert [v.name for v in picked] == ["hard labels", "−geometry filter"]
     with pytest.raises(ConfigError, match="no-virtual-depth"):

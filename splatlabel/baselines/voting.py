@@ -22,6 +22,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,10 +118,12 @@ def add_view_votes(vmap: VoxelMap, view, world_to_cam: np.ndarray, depth: np.nda
     return int(near.size)
 
 
-def collect_votes(seq, source, vmap: VoxelMap, frames: list[int], cfg: VotingConfig) -> None:
-    """Votes of every camera of every `view_stride`-th frame of `frames` into `vmap`."""
+def collect_votes(seq, source, vmap: VoxelMap, frames: list[int], cfg: VotingConfig,
+                  cams: Sequence[int] | None = None) -> None:
+    """Votes of every camera (or of `cams`) of every `view_stride`-th frame of `frames` into
+    `vmap`."""
     for j in frames[:: cfg.view_stride]:
-        for cam in seq.cameras:
+        for cam in seq.cameras if cams is None else cams:
             view = soft_view(seq, source, j, cam, cfg.label_width)
             depth = lidar_depth_map(seq.scan(j), view.camera, cfg.densify_kernel_deg,
                                     cfg.min_depth_m)

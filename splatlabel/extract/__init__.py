@@ -13,6 +13,7 @@ from splatlabel.extract.config import (
     OccupancyConfig,
     PointLabelConfig,
     StitchConfig,
+    ViewCheckConfig,
     preset,
     with_voxel_size,
 )
@@ -34,6 +35,7 @@ from splatlabel.extract.stitch import (
     frame_weights,
     merge_states,
 )
+from splatlabel.extract.views import view_labels
 from splatlabel.extract.writers import read_voxels, write_points, write_voxels
 
 __all__ = [
@@ -44,5 +46,5 @@ __all__ = [
     "accumulate_lidar", "build_support", "filter_state", "support_from_scans", "occupancy_grid",
     "label_points", "normalised_certainty", "ChunkPart", "StitchedStates", "chunk_states",
     "frame_weights", "merge_states", "read_voxels", "write_points", "write_voxels",
-    "StaticTreeCache",
+    "StaticTreeCache", "ViewCheckConfig", "view_labels",
 ]

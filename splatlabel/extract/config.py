@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from splatlabel.baselines.voting import VotingConfig
 from splatlabel.data.grid import SSC_GRID, VoxelGrid
 from splatlabel.errors import ConfigError
 
@@ -40,7 +41,6 @@ class PointLabelConfig:
     informed_share: bool = True  # confidence x the informed Gaussians' share of the vote weight
     # among all usable ones: a point whose nearest Gaussians no camera saw gets low confidence
     consensus: bool = True  # confidence x the vote weight of voters whose own class wins
-    distance_decay: float = 1.0  # metres; confidence x exp(-d / this), d = nearest voter (0: off)
     static_mask_threshold: float = 0.5  # motion mask below this: static, tree kept across frames
     static_tolerance: float = 1e-3  # metres a static centre may move before its tree is rebuilt
 
@@ -81,11 +81,20 @@ class StitchConfig:
 
     mode: str = "blend"  # "central": the chunk where the frame is most central; "blend": merge
     consensus: bool = True  # confidence x the vote weight of voters whose own class wins
-    distance_decay: float = 1.0  # metres; confidence x exp(-d / this), d = nearest voter (0: off)
     static_mask_threshold: float = 0.5  # motion mask below this = static (merged across chunks)
     merge_radius: float = 0.15  # metres; static Gaussians of two chunks closer than this are one
     align_iterations: int = 2  # rounds of translation alignment of the static overlap
     align_max_offset: float = 0.5  # metres; matches farther than this are not used to align
+
+
+@dataclass(frozen=True)
+class ViewCheckConfig:
+    """Confidence cross-checked with the chunk's 2D soft labels (`splatlabel.extract.views`)."""
+
+    enabled: bool = True  # False = confidence from the Gaussians alone (the paper's entropy)
+    disagree_factor: float = 0.3  # certainty x this where the camera views' multi-frame vote
+    # names another class than the Gaussians' label, or no camera saw the point
+    voting: VotingConfig = field(default_factory=VotingConfig)  # how the views vote per voxel
 
 
 @dataclass(frozen=True)
@@ -101,6 +110,7 @@ class ExtractConfig:
     occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)  # occupancy settings
     carry: CarryConfig = field(default_factory=CarryConfig)  # LiDAR kept across the chunk's frames
     stitch: StitchConfig = field(default_factory=StitchConfig)  # chunk-overlap settings
+    view_check: ViewCheckConfig = field(default_factory=ViewCheckConfig)  # 2D cross-check
     write_parquet: bool = True  # also write Parquet tables beside the SemanticKITTI files
 
     def __post_init__(self) -> None:
@@ -121,9 +131,9 @@ def validate(config: ExtractConfig) -> None:
         raise ConfigError(
             "points.fallback_k and points.fallback_vertical_weight must be >= 1, got "
             f"{config.points.fallback_k}, {config.points.fallback_vertical_weight}")
-    if config.points.distance_decay < 0:
-        raise ConfigError("points.distance_decay must be >= 0 (0 = off), got "
-                          f"{config.points.distance_decay}")
+    if not 0.0 < config.view_check.disagree_factor <= 1.0:
+        raise ConfigError("view_check.disagree_factor must lie in (0, 1], got "
+                          f"{config.view_check.disagree_factor}")
     if not 0.0 < config.points.low_band < 1.0:
         raise ConfigError(f"points.low_band must lie in (0, 1), got {config.points.low_band}")
     if config.points.backend not in ("scipy", "open3d"):

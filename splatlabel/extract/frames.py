@@ -28,6 +28,8 @@ class FrameJob:
     points: np.ndarray  # [N, >=3] the frame's scan in LiDAR coordinates
     pose: np.ndarray  # [4, 4] float64 LiDAR-to-world
     extra_scans: tuple = ()  # ((points [M, >=3] LiDAR, pose [4, 4]), ...) whose rays also observe
+    view_labels: np.ndarray | None = None  # int [N] camera views' class per point, -1 = unseen
+    # (`splatlabel.extract.views`); None = no 2D cross-check of the confidence
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,7 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
         num, mean_conf, low = 0, float("nan"), float("nan")
         if points:
             raw, confidence, probs = label_points(state, job.points, job.pose, config, support,
-                                                  cache)
+                                                  cache, job.view_labels)
             write_points(out_dir, job.frame_id, raw, confidence, probs, config.write_parquet)
             num = int(raw.size)
             if np.isfinite(confidence).any():

@@ -9,14 +9,16 @@ The label is the argmax of the voted distribution p and its certainty is c = 1 �
 
 Confidence bands (what the evaluator ranks by):
 
-* a point with voters in the radius gets ``low_band + (1 − low_band) · c · a · n · s``, in
+* a point with voters in the radius gets ``low_band + (1 − low_band) · c · a · s · v``, in
   [low_band, 1], where a is the consensus (`PointLabelConfig.consensus`, else a = 1): the vote
-  weight of the voters whose own argmax is the winning class; n = exp(−d / distance_decay) of
-  the nearest voter's distance d (1 when the decay is 0); and s is the informed share
+  weight of the voters whose own argmax is the winning class; s is the informed share
   (`PointLabelConfig.informed_share`, else s = 1): the vote weight of informed Gaussians among
-  the k nearest usable ones, informed or not. Entropy alone ranked badly: on a crowded scene's
-  model a and n took the class-averaged AUGRC from 35.98 to 34.93 and the mIoU at 65.3 %
-  recall from 33.2 to 35.6 (10 frames);
+  the k nearest usable ones, informed or not; and v is the 2D cross-check
+  (`ExtractConfig.view_check`, `splatlabel.extract.views`): 1 where the chunk's camera views,
+  voting per voxel over its frames, name the same class, `disagree_factor` where they name
+  another or never saw the point. Entropy alone ranked badly. On 10 frames of the standard
+  scenes' stored models, a took the class-averaged AUGRC from 30.97 / 30.26 / 35.98 (urban /
+  highway / crowded) to 30.62 / 28.34 / 35.31, and a with v to 29.09 / 23.45 / 34.38;
 * Gaussians whose semantics are still uniform (no camera saw them) do not vote while informed
   ones exist (`ExtractConfig.min_semantic_certainty`). They still count in s: a road point
   behind the start of the drive, whose own Gaussians no camera saw, took the class of a parked
@@ -40,10 +42,12 @@ choice up to `static_tolerance`, 1 mm by default).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from splatlabel.classes import index_to_raw
-from splatlabel.extract.config import DEFAULT, ExtractConfig, PointLabelConfig
+from splatlabel.extract.config import DEFAULT, ExtractConfig, PointLabelConfig, ViewCheckConfig
 from splatlabel.extract.gaussians import check_scan, transform_points
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.knn import (
@@ -107,15 +111,6 @@ def consensus(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, winner: 
     total = weights.sum(axis=1)
     agreeing = (weights * (own == winner[:, None])).sum(axis=1)
     return np.divide(agreeing, total, out=np.zeros_like(total), where=total > 0)
-
-
-def nearness(dist: np.ndarray, decay: float) -> np.ndarray:
-    """float32 [N]: exp(−d / decay) of each point's nearest neighbour distance d (dist [N, k]);
-    1 everywhere when decay is 0 (off), 0 where a point has no neighbour."""
-    nearest = dist[:, 0]
-    if decay <= 0:
-        return np.where(np.isfinite(nearest), 1.0, 0.0).astype(np.float32)
-    return np.exp(-np.where(np.isfinite(nearest), nearest, np.inf) / decay).astype(np.float32)
 
 
 def usable_gaussians(state: GaussianFrameState, config: ExtractConfig,
@@ -190,21 +185,25 @@ def informed_share(state: GaussianFrameState, usable: np.ndarray, informed: np.n
 
 def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.ndarray,
                 cfg: PointLabelConfig, cache: StaticTreeCache | None = None,
-                usable: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                usable: np.ndarray | None = None, view_factor: Callable | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
     """(probs [N, K] float32, confidence [N] float32) of points [N, 3] (world).
 
     rows: the voting Gaussians of `state` (informed, usable), at least one; usable: all usable
-    rows when some of them are uninformed (their weight lowers the confidence), else None.
+    rows when some of them are uninformed (their weight lowers the confidence), else None;
+    view_factor: class index int [N] -> float [N] multiplying the certainty (the 2D cross-check).
     """
     dist, ids, _ = neighbours(state, rows, points_world, cfg, cache)
     voter_weights = state.opacities if cfg.opacity_weighted else None
     probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
-    certainty = normalised_certainty(probs) * nearness(dist, cfg.distance_decay)
+    certainty = normalised_certainty(probs)
     if cfg.consensus:
         certainty = certainty * consensus(state.sem_probs, dist, ids, np.argmax(probs, axis=1),
                                           cfg.distance_epsilon, voter_weights)
     if usable is not None and cfg.informed_share:
         certainty = certainty * informed_share(state, usable, rows, points_world, cfg, cache)
+    if view_factor is not None:
+        certainty = certainty * view_factor(np.argmax(probs, axis=1))
     confidence = cfg.low_band + (1.0 - cfg.low_band) * certainty
     far = np.flatnonzero(~np.isfinite(dist[:, 0]))
     if far.size:
@@ -247,15 +246,26 @@ def fallback_vote(state: GaussianFrameState, rows: np.ndarray, points: np.ndarra
     return probs, dist.min(axis=1)
 
 
+def view_check_factor(view_labels: np.ndarray | None, cfg: ViewCheckConfig) -> Callable | None:
+    """The certainty factor of the 2D cross-check: 1 where the views' class equals the
+    Gaussians' label, `disagree_factor` elsewhere (unseen included); None when it is off."""
+    if view_labels is None or not cfg.enabled:
+        return None
+    views = np.asarray(view_labels)
+    return lambda labels: np.where(views == labels, 1.0, cfg.disagree_factor).astype(np.float32)
+
+
 def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.ndarray,
                  config: ExtractConfig = DEFAULT, support: LidarSupport | None = None,
-                 cache: StaticTreeCache | None = None
+                 cache: StaticTreeCache | None = None, view_labels: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Label a LiDAR scan from the Gaussians at its time.
 
     state: the chunk's Gaussians at the scan's normalised time; points_lidar: [N, >=3] LiDAR
     coordinates; pose: [4, 4] LiDAR-to-world; support: the chunk's LiDAR support (None = no filter);
-    cache: a StaticTreeCache shared by the frames of one chunk (None = one tree per call).
+    cache: a StaticTreeCache shared by the frames of one chunk (None = one tree per call);
+    view_labels: int [N] the camera views' class index of each point, -1 = unseen
+    (`splatlabel.extract.views`; used when `config.view_check.enabled`, None = no cross-check).
     Returns (raw ids uint32 [N], confidence float32 [N], probs float32 [N, K] or None unless
     `config.points.keep_probs`).
     """
@@ -270,6 +280,7 @@ def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.n
         confidence = np.full(len(points_world), np.nan, dtype=np.float32)
         return raw, confidence, probs if config.points.keep_probs else None
     probs, confidence = vote_points(state, rows, points_world, config.points, cache,
-                                    usable if usable.size > rows.size else None)
+                                    usable if usable.size > rows.size else None,
+                                    view_check_factor(view_labels, config.view_check))
     raw = index_to_raw(np.argmax(probs, axis=1)).astype(np.uint32)
     return raw, confidence, probs if config.points.keep_probs else None

@@ -77,6 +77,8 @@ def test_the_views_cross_check_lowers_confidence_where_they_disagree_and_never_a
     off = replace(DEFAULT, view_check=replace(DEFAULT.view_check, enabled=False))
     np.testing.assert_allclose(label_points(state, points, np.eye(4), off,
                                             view_labels=views)[1], alone)
+    with pytest.raises(ValueError, match=r"view_labels must be \[3\]"):
+        label_points(state, points, np.eye(4), DEFAULT, view_labels=views[:2])
 
 def test_points_between_two_classes_are_less_confident():
     state = two_blobs(gap=1.2)

@@ -80,7 +80,6 @@ class StitchConfig:
     """How frames shared by two consecutive chunks are labelled."""
 
     mode: str = "blend"  # "central": the chunk where the frame is most central; "blend": merge
-    consensus: bool = True  # confidence x the vote weight of voters whose own class wins
     static_mask_threshold: float = 0.5  # motion mask below this = static (merged across chunks)
     merge_radius: float = 0.15  # metres; static Gaussians of two chunks closer than this are one
     align_iterations: int = 2  # rounds of translation alignment of the static overlap

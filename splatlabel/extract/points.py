@@ -196,14 +196,15 @@ def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.nd
     dist, ids, _ = neighbours(state, rows, points_world, cfg, cache)
     voter_weights = state.opacities if cfg.opacity_weighted else None
     probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
+    winner = np.argmax(probs, axis=1)
     certainty = normalised_certainty(probs)
     if cfg.consensus:
-        certainty = certainty * consensus(state.sem_probs, dist, ids, np.argmax(probs, axis=1),
+        certainty = certainty * consensus(state.sem_probs, dist, ids, winner,
                                           cfg.distance_epsilon, voter_weights)
     if usable is not None and cfg.informed_share:
         certainty = certainty * informed_share(state, usable, rows, points_world, cfg, cache)
     if view_factor is not None:
-        certainty = certainty * view_factor(np.argmax(probs, axis=1))
+        certainty = certainty * view_factor(winner)
     confidence = cfg.low_band + (1.0 - cfg.low_band) * certainty
     far = np.flatnonzero(~np.isfinite(dist[:, 0]))
     if far.size:
@@ -246,12 +247,16 @@ def fallback_vote(state: GaussianFrameState, rows: np.ndarray, points: np.ndarra
     return probs, dist.min(axis=1)
 
 
-def view_check_factor(view_labels: np.ndarray | None, cfg: ViewCheckConfig) -> Callable | None:
+def view_check_factor(view_labels: np.ndarray | None, cfg: ViewCheckConfig,
+                      num_points: int) -> Callable | None:
     """The certainty factor of the 2D cross-check: 1 where the views' class equals the
     Gaussians' label, `disagree_factor` elsewhere (unseen included); None when it is off."""
     if view_labels is None or not cfg.enabled:
         return None
     views = np.asarray(view_labels)
+    if views.shape != (num_points,):
+        raise ValueError(f"view_labels must be [{num_points}] (one class per point), "
+                         f"got shape {views.shape}")
     return lambda labels: np.where(views == labels, 1.0, cfg.disagree_factor).astype(np.float32)
 
 
@@ -281,6 +286,7 @@ def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.n
         return raw, confidence, probs if config.points.keep_probs else None
     probs, confidence = vote_points(state, rows, points_world, config.points, cache,
                                     usable if usable.size > rows.size else None,
-                                    view_check_factor(view_labels, config.view_check))
+                                    view_check_factor(view_labels, config.view_check,
+                                                      len(points_world)))
     raw = index_to_raw(np.argmax(probs, axis=1)).astype(np.uint32)
     return raw, confidence, probs if config.points.keep_probs else None

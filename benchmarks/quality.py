@@ -166,10 +166,16 @@ def job_args(seq_dir: Path, store: Path, suite: Suite, seed: int,
     return args + (["--inline"] if s.inline else []) + list(flags)
 
 
-def stage_seconds(store: Path, seq_name: str) -> dict[str, float]:
-    """Seconds per pipeline stage, summed over its units' manifests (timing.duration_s)."""
+def stage_seconds(store: Path, seq_name: str,
+                  copied_from: Path | None = None) -> dict[str, float]:
+    """Seconds per pipeline stage, summed over its units' manifests (timing.duration_s); units
+    whose manifest is still the one copied from `copied_from` (resumed, not run) do not count."""
     totals: dict[str, float] = {}
     for manifest in sorted((store / "work" / seq_name).glob("*/*/_manifest.json")):
+        if copied_from is not None:
+            source = copied_from / manifest.relative_to(store)
+            if source.is_file() and source.read_bytes() == manifest.read_bytes():
+                continue
         stage = manifest.parent.parent.name
         timing = json.loads(manifest.read_text()).get("timing", {})
         totals[stage] = totals.get(stage, 0.0) + float(timing.get("duration_s", 0.0))
@@ -195,7 +201,7 @@ def run_splatlabel(run: LabellerRun, seq_dir: Path, store: Path, suite: Suite,
         shutil.copytree(trained / "work", store / "work")
     result = run_python(job_args(seq_dir, store, suite, run.seed, flags),
                         store.parent / f"{store.name}.log")
-    run.seconds, run.stages = result.seconds, stage_seconds(store, seq_dir.name)
+    run.seconds, run.stages = result.seconds, stage_seconds(store, seq_dir.name, trained)
     if result.rc != 0 or not (run.pred_dir / "predictions").is_dir():
         run.status = f"failed: job exit {result.rc}: {result.tail()}"
     return run

@@ -158,8 +158,11 @@ def test_smoke_suite_with_splatlabel(tmp_path):
     assert runs[quality.FULL]["status"] == "ok", runs[quality.FULL]["status"]
     assert 0 < runs[quality.FULL]["headline"]["mIoU-19"] <= 100
     assert "train" in runs[quality.FULL]["stages"]
+    ablation_name = "−geometry filter"
+    # its time table counts only what it ran: the copied training was resumed
+    assert "train" not in runs[f"splatlabel {ablation_name}"]["stages"]
     [ablation] = report["ablations"]
-    assert ablation["variant"] == "−geometry filter" and "degraded" in ablation
+    assert ablation["variant"] == ablation_name and "degraded" in ablation
     work = out / "work" / SMOKE.scenes[0].name
     trained = sorted((work / "store-seed0" / "work").glob("*/train/*/_manifest.json"))
     reused = sorted((work / "store-ablation0" / "work").glob("*/train/*/_manifest.json"))

@@ -107,7 +107,8 @@ def consensus(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, winner: 
     its class from one on a boundary where two confident groups disagree and one barely wins.
     """
     weights = neighbour_weights(dist, ids, eps, voter_weights)
-    own = np.argmax(np.asarray(sem_probs)[np.where(np.isfinite(dist), ids, 0)], axis=2)
+    # one argmax per Gaussian, not a [N, k, K] gather of every neighbour's distribution
+    own = np.argmax(np.asarray(sem_probs), axis=1)[np.where(np.isfinite(dist), ids, 0)]
     total = weights.sum(axis=1)
     agreeing = (weights * (own == winner[:, None])).sum(axis=1)
     return np.divide(agreeing, total, out=np.zeros_like(total), where=total > 0)

@@ -168,13 +168,24 @@ def library_train_config(training: TrainingConfig):
     return config
 
 
+def views_enabled(cfg: JobConfig) -> bool:
+    """Whether the job runs the per-chunk `views` stage: the view check only ranks point labels,
+    so it is needed when the resolved library config has it on and point labels are written."""
+    return ("points" in cfg.extract.outputs
+            and library_extract_config(cfg.extract).view_check.enabled)
+
+
 def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
     """The part of the config a stage's output depends on; only that enters its manifest hash.
 
     Keeping the parts separate means a changed voxel size re-runs extraction, not training. The
-    train and extract stages also hash the library configs they resolve to, so a store made
+    train, views and extract stages also hash the library configs they resolve to, so a store made
     before a change of a preset or of the library's defaults is redone, not resumed as done.
     """
+    def labelling() -> dict[str, Any]:
+        return {"extract": dataclasses.replace(cfg.extract, frames_per_batch=0),
+                "library": library_extract_config(cfg.extract)}
+
     # built lazily: resolving the library configs (a preset deep copy) only for the stage asked
     parts: dict[str, Callable[[], dict[str, Any]]] = {
         "split": lambda: {"chunking": cfg.chunking},
@@ -182,9 +193,11 @@ def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
         "precompute": lambda: {"semantics": cfg.semantics, "preset": cfg.training.preset},
         "train": lambda: {"training": dataclasses.replace(cfg.training, resume=True),
                           "library": library_train_config(cfg.training)},
-        "stitch": dict,
-        "extract": lambda: {"extract": dataclasses.replace(cfg.extract, frames_per_batch=0),
-                            "library": library_extract_config(cfg.extract)},
+        # the views vote with the library's voting settings through the training cameras
+        "views": lambda: {"voting": library_extract_config(cfg.extract).view_check.voting,
+                          "cams": library_train_config(cfg.training).data.cams},
+        "extract": labelling,
+        "stitch": labelling,  # the same settings label the overlap frames
         "evaluate": dict,
     }
     if stage not in parts:

@@ -11,14 +11,20 @@ import dataclasses
 import json
 import os
 import shutil
+import zipfile
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from splatlabel.errors import DataError
 
 from .config import (
     library_extract_config,
     library_train_config,
     stable_hash,
     stage_config_hash,
+    views_enabled,
 )
 from .stages import CACHE_ENV, StageContext, StageSpec
 from .store import sequence_layout, unit_dir
@@ -27,6 +33,9 @@ EVAL_POINTS_FILE = "points.json"  # evaluator JSON (CONTRACTS.md format) of the 
 EVAL_OCCUPANCY_FILE = "occupancy.json"  # SSC scores of the occupancy grids
 SEMANTICS_FILE = "semantics.parquet"  # precompute: soft labels (splatlabel.semantics.store)
 GAUSSIANS_FILE = "gaussians.parquet"  # train: the chunk's Gaussians (splatlabel.model I/O)
+VIEWS_FILE = "view_labels.npz"  # views: per frame (key: its position) the views' class per point
+VIEW_LABEL_DTYPE = np.int16  # stored class indices and -1 (unseen): a quarter of int64's bytes
+ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # the earliest zip timestamp, fixed: equal labels, equal bytes
 TABLE_SETS = ("semantickitti19", "merged11", "categories6")  # class sets in the summary table
 
 
@@ -162,18 +171,73 @@ def chunk_part(ctx: StageContext, seq, info: dict[str, int], inputs: dict, confi
     return ChunkPart(chunk, model.state_at, support, lidar)
 
 
-def with_view_labels(ctx: StageContext, seq, jobs: list, inputs: dict, config) -> list:
-    """The jobs with their points' class voted by the camera views of the first chunk holding
-    them, from the soft labels that chunk was trained on (its precompute output, which holds
-    the training cameras only)."""
+def write_view_labels(path: Path, labels: dict[int, np.ndarray]) -> None:
+    """Frame position -> class per point, as an .npz of VIEW_LABEL_DTYPE arrays (key: position).
+
+    Written member by member with a fixed timestamp (np.savez stamps the time), so the same labels
+    give the same bytes and a recomputed views unit leaves its extract units valid.
+    """
+    limit = np.iinfo(VIEW_LABEL_DTYPE)
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        for index in sorted(labels):
+            values = np.asarray(labels[index])
+            if values.size and (values.min() < limit.min or values.max() > limit.max):
+                raise ValueError(f"view labels of frame {index} do not fit {limit.dtype}")
+            info = zipfile.ZipInfo(f"{index}.npy", date_time=ZIP_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with archive.open(info, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, values.astype(VIEW_LABEL_DTYPE),
+                                          allow_pickle=False)
+
+
+def read_view_labels(path: Path, where: str, jobs: list) -> list:
+    """The jobs with their stored view labels (int64, as `view_labels` returns them); a
+    DataError naming the file `where` when a frame is missing or its points do not match."""
+    try:
+        stored = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise DataError(where, f"not a view-label archive: {exc}") from exc
+    with stored:
+        out = []
+        for job in jobs:
+            if str(job.index) not in stored.files:
+                raise DataError(where, f"no view labels of frame {job.index} "
+                                       f"({len(stored.files)} frames stored)")
+            values = stored[str(job.index)]
+            if values.shape != (len(job.points),):
+                raise DataError(where, f"view labels of frame {job.index} have shape "
+                                       f"{values.shape}; its scan has {len(job.points)} points")
+            out.append(dataclasses.replace(job, view_labels=values.astype(np.int64)))
+    return out
+
+
+def views_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
+    """The camera views' class of every point of the chunk's frames (splatlabel.extract.
+    view_labels), voted once per chunk: the voxel map spans all its frames, so computing it per
+    extract batch repeated the same pass. It votes with the soft labels the chunk was trained on
+    (its precompute output, which holds the training cameras only)."""
+    from splatlabel.data import open_sequence
     from splatlabel.extract import view_labels
 
-    info = ctx.params["chunks"][0]
-    source = precomputed_semantics(ctx, inputs[f"precompute/{info['index']:03d}"])
-    labels = view_labels(seq, source, range(info["start"], info["stop"]),
-                         [job.index for job in jobs], config.view_check.voting,
+    seq = open_sequence(ctx.sequence_dir())
+    frames = range(ctx.params["start"], ctx.params["stop"])
+    (precomputed,) = inputs.values()
+    labels = view_labels(seq, precomputed_semantics(ctx, precomputed), frames, list(frames),
+                         extract_config(ctx).view_check.voting,
                          cams=tuple(train_preset(ctx).data.cams))
-    return [dataclasses.replace(job, view_labels=labels[job.index]) for job in jobs]
+    write_view_labels(ctx.output(f"{unit_dir(ctx.seq, 'views', ctx.unit)}/{VIEWS_FILE}"), labels)
+    seen = sum(int(np.count_nonzero(v >= 0)) for v in labels.values())
+    total = sum(v.size for v in labels.values())
+    return {"frames": len(frames), "seen_fraction": seen / total if total else 0.0}
+
+
+def with_view_labels(ctx: StageContext, jobs: list, inputs: dict) -> list:
+    """The jobs with their points' class voted by the camera views of the first chunk holding
+    them, as that chunk's views unit stored them."""
+    info = ctx.params["chunks"][0]
+    manifest = inputs[f"views/{info['index']:03d}"]
+    rel = next(r for r in manifest.files if r.endswith(VIEWS_FILE))
+    return read_view_labels(ctx.fetch(rel), ctx.store.full(rel), jobs)
 
 
 def label_frames_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
@@ -187,8 +251,8 @@ def label_frames_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     parts = [chunk_part(ctx, seq, info, inputs, config) for info in ctx.params["chunks"]]
     outputs = sequence_layout(ctx.seq)["outputs"]
     jobs = frame_jobs(seq, ctx.params["frames"])
-    if config.view_check.enabled and "points" in ctx.config.extract.outputs:
-        jobs = with_view_labels(ctx, seq, jobs, inputs, config)
+    if views_enabled(ctx.config):
+        jobs = with_view_labels(ctx, jobs, inputs)
     summaries = extract_frames(
         StitchedStates(parts, config), jobs, ctx.output_dir(outputs), config, support=None,
         points="points" in ctx.config.extract.outputs,
@@ -245,6 +309,9 @@ STAGES: dict[str, StageSpec] = {
     "train": StageSpec("train", train_stage, ("splatlabel.train:train_chunk",
                                               "splatlabel.train:load_chunk_data"),
                        uses_gpu=True, fresh_process=True),
+    "views": StageSpec("views", views_stage, ("splatlabel.extract:view_labels",
+                                              "splatlabel.semantics:get_source",
+                                              "splatlabel.train.config:get_preset")),
     "extract": StageSpec("extract", label_frames_stage, EXTRACT_REQUIRES),
     "stitch": StageSpec("stitch", label_frames_stage, EXTRACT_REQUIRES),
     "evaluate": StageSpec("evaluate", evaluate_stage, ("splatlabel.eval:evaluate_points",

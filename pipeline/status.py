@@ -12,7 +12,7 @@ from typing import TextIO
 from .manifest import read_error, read_manifest
 from .store import RUNNING_NAME, Store, sequence_layout, unit_dir
 
-STAGE_ORDER = ("split", "precompute", "train", "extract", "stitch", "evaluate")  # as they run
+STAGE_ORDER = ("split", "precompute", "train", "views", "extract", "stitch", "evaluate")  # as run
 DONE, RUNNING, FAILED, PENDING = "done", "running", "failed", "pending"  # states status shows
 PLAN_FILE = "_plan.json"  # same name as pipeline.dag.PLAN_FILE (kept here: no Ray import)
 

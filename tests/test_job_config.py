@@ -52,6 +52,8 @@ def test_ablations_change_only_their_stage_hash():
     unfiltered = job(extract=ExtractConfig(geometry_filter=False))
     assert stage_config_hash(base, "extract") != stage_config_hash(unfiltered, "extract")
     assert stage_config_hash(base, "train") == stage_config_hash(unfiltered, "train")
+    # overlap frames are labelled with the same settings: a changed setting redoes them too
+    assert stage_config_hash(base, "stitch") != stage_config_hash(unfiltered, "stitch")
 
 
 def test_unknown_ablation_is_rejected():
@@ -107,3 +109,30 @@ def test_a_changed_training_preset_re_runs_training(monkeypatch):
     assert train_preset(SimpleNamespace(config=tiny)).optim.steps == steps
     assert stage_config_hash(tiny, "train") != before["train"]
     assert stage_config_hash(tiny, "extract") == before["extract"]
+
+
+def test_views_hash_follows_the_voting_settings_and_the_training_cameras(monkeypatch):
+    import splatlabel.extract as library
+
+    tiny, small = (job(training=TrainingConfig(preset=name)) for name in ("tiny", "small"))
+    assert stage_config_hash(tiny, "views") != stage_config_hash(small, "views")  # cameras (2,3)
+    shorter = job(training=TrainingConfig(preset="tiny", iterations=5))
+    assert stage_config_hash(tiny, "views") == stage_config_hash(shorter, "views")
+    coarse = job(extract=ExtractConfig(voxel_size=0.4))  # the occupancy grid, not the vote
+    assert stage_config_hash(job(), "views") == stage_config_hash(coarse, "views")
+    before = {stage: stage_config_hash(job(), stage) for stage in ("train", "views", "extract")}
+    voting = dataclasses.replace(library.DEFAULT.view_check.voting, label_width=320)
+    view_check = dataclasses.replace(library.DEFAULT.view_check, voting=voting)
+    monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT,
+                                                                view_check=view_check))
+    assert stage_config_hash(job(), "views") != before["views"]
+    assert stage_config_hash(job(), "extract") != before["extract"]
+    assert stage_config_hash(job(), "train") == before["train"]
+
+
+def test_views_stage_runs_only_with_the_view_check_on_point_labels():
+    from pipeline.config import views_enabled
+
+    assert views_enabled(job())
+    assert not views_enabled(job(extract=ExtractConfig(view_check=False)))
+    assert not views_enabled(job(extract=ExtractConfig(outputs=("occupancy",))))

@@ -7,6 +7,7 @@ the real table.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import io
 import sys
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.config import ChunkingConfig, ExtractConfig, JobConfig
+from pipeline.config import ChunkingConfig, ExtractConfig, JobConfig, stage_config_hash
 from pipeline.dag import plan_chunk_units, run_job
 from pipeline.faults import FAULTS_ENV
 from pipeline.library import frame_holders
@@ -58,6 +59,11 @@ def fake_precompute(ctx, inputs):
     return {}
 
 
+def fake_views(ctx, inputs):
+    ctx.output(f"work/{ctx.seq}/views/{ctx.unit}/views.txt").write_text(digest_of(ctx, inputs))
+    return {"frames": ctx.params["stop"] - ctx.params["start"]}
+
+
 def fake_train(ctx, inputs):
     for iteration in range(3):
         ctx.report("train", iteration=iteration, loss=1.0 / (iteration + 1))
@@ -87,6 +93,7 @@ FAKE_STAGES = {
     "split": StageSpec("split", fake_split),
     "precompute": StageSpec("precompute", fake_precompute),
     "train": StageSpec("train", fake_train, uses_gpu=True, fresh_process=True),
+    "views": StageSpec("views", fake_views),
     "stitch": StageSpec("stitch", fake_extract),
     "extract": StageSpec("extract", fake_extract),
     "evaluate": StageSpec("evaluate", fake_evaluate),
@@ -125,22 +132,42 @@ def statuses(report) -> dict[str, str]:
 
 
 # ---- tests -----------------------------------------------------------------------------------
+TWO_CHUNKS = {"chunks": [{"index": 0, "start": 0, "stop": 10},
+                         {"index": 1, "start": 8, "stop": 18}],
+              "holders": [[0]] * 8 + [[0, 1]] * 2 + [[1]] * 8, "has_gt": True}
+
+
 def test_plan_has_every_stage_and_frame_once(fake_sequence, tmp_path):
-    meta = {"chunks": [{"index": 0, "start": 0, "stop": 10}, {"index": 1, "start": 8, "stop": 18}],
-            "holders": [[0]] * 8 + [[0, 1]] * 2 + [[1]] * 8, "has_gt": True}
-    plan = plan_chunk_units(meta, job(fake_sequence, tmp_path))
+    plan = plan_chunk_units(TWO_CHUNKS, job(fake_sequence, tmp_path))
     keys = [u.key for u in plan]
-    assert keys[:4] == ["precompute/000", "train/000", "precompute/001", "train/001"]
+    assert keys[:6] == ["precompute/000", "train/000", "views/000",
+                        "precompute/001", "train/001", "views/001"]
     assert keys[-1] == "evaluate/all" and len(plan[-1].inputs) == 5
     frames = sorted(f for u in plan if u.stage in ("extract", "stitch")
                     for f in u.params["frames"])
     assert frames == list(range(18))
-    # the model, and the soft labels that cross-check its point confidence
+    # the view check: once per chunk, from the soft labels the chunk was trained on
+    views = next(u for u in plan if u.key == "views/001")
+    assert views.inputs == ("precompute/001",) and views.params == {"chunk": 1, "start": 8,
+                                                                    "stop": 18}
+    # the model, and the chunk's view labels that cross-check its point confidence
     assert (next(u for u in plan if u.key == "extract/000-b000").inputs
-            == ("train/000", "precompute/000"))
+            == ("train/000", "views/000"))
     stitch = next(u for u in plan if u.stage == "stitch")
     assert stitch.key == "stitch/000-001-b000" and stitch.params["frames"] == [8, 9]
-    assert stitch.inputs == ("train/000", "train/001", "precompute/000", "precompute/001")
+    assert stitch.inputs == ("train/000", "train/001", "views/000")  # the first chunk's views
+
+
+@pytest.mark.parametrize("extract", [ExtractConfig(frames_per_batch=4, view_check=False),
+                                     ExtractConfig(frames_per_batch=4, outputs=("occupancy",))])
+def test_plan_without_the_view_check_has_no_views_units(fake_sequence, tmp_path, extract):
+    cfg = JobConfig(sequence=str(fake_sequence), store=str(tmp_path), extract=extract)
+    plan = plan_chunk_units(TWO_CHUNKS, cfg)
+    assert not [u for u in plan if u.stage == "views"]
+    assert [u.key for u in plan][:4] == ["precompute/000", "train/000", "precompute/001",
+                                         "train/001"]
+    assert next(u for u in plan if u.key == "extract/000-b000").inputs == ("train/000",)
+    assert next(u for u in plan if u.stage == "stitch").inputs == ("train/000", "train/001")
 
 
 def test_train_task_options_name_gpu_and_fresh_process(fake_sequence, tmp_path):
@@ -153,6 +180,9 @@ def test_train_task_options_name_gpu_and_fresh_process(fake_sequence, tmp_path):
     from pipeline.library import STAGES
 
     assert "num_gpus" not in remote_options(STAGES["precompute"], "00", "000", cfg, 2)
+    views = remote_options(STAGES["views"], "00", "000", cfg, 2)
+    assert views["name"] == "views/00/000" and views["num_cpus"] == 1
+    assert "num_gpus" not in views and "max_calls" not in views
     sam3 = job(fake_sequence, tmp_path, semantics=SemanticsConfig("sam3", sam3_checkpoint="d"))
     assert remote_options(STAGES["precompute"], "00", "000", sam3, 2)["num_gpus"] == 1
 
@@ -282,7 +312,8 @@ def test_progress_actor_counts_units_and_training(ray_local, fake_sequence, tmp_
 def test_real_stage_table_names_every_stage():
     from pipeline.library import STAGES
 
-    assert set(STAGES) == {"split", "precompute", "train", "stitch", "extract", "evaluate"}
+    assert set(STAGES) == {"split", "precompute", "train", "views", "stitch", "extract",
+                           "evaluate"}
     assert all(spec.requires for spec in STAGES.values())  # each names the library it calls
     assert STAGES["train"].uses_gpu and STAGES["train"].fresh_process
 
@@ -401,3 +432,92 @@ def test_deleted_output_file_reruns_only_its_unit(fake_sequence, tmp_path):
     report = run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")
     assert sorted(k for k, s in statuses(report).items() if s == DONE) == ["extract/000-b001"]
     assert len(outputs(store)) == FRAMES
+
+
+def test_failed_views_block_only_the_units_that_read_them(fake_sequence, tmp_path, monkeypatch):
+    store = tmp_path / "views"
+    monkeypatch.setenv(FAULTS_ENV, "views:1")
+    broken = run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")
+    st = statuses(broken)
+    assert broken.failed_chunks() == ["views/001"] and st["train/001"] == DONE
+    assert st["extract/001-b000"] == st["stitch/001-002-b000"] == BLOCKED
+    # a stitch reads the views of its first chunk only
+    assert st["stitch/000-001-b000"] == st["extract/002-b000"] == DONE
+    text = io.StringIO()
+    print_summary(broken, text)
+    assert "FAILED views/001: InjectedFault" in text.getvalue()
+    monkeypatch.delenv(FAULTS_ENV)
+    resumed = run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")
+    ran = sorted(k for k, s in statuses(resumed).items() if s == DONE)
+    assert ran == ["evaluate/all", "extract/001-b000", "extract/001-b001", "stitch/001-002-b000",
+                   "views/001"]
+    text = io.StringIO()
+    assert status_main(["--out", str(store)], out=text) == 0
+    assert "  views" in text.getvalue()  # a row of its own in the status table
+
+
+def test_views_unit_stores_the_chunk_vote_that_extract_reads(synthetic_urban, tmp_path):
+    """The real views stage votes once over the chunk's frames; an extract batch reads exactly
+    what view_labels gives its frames, and a recomputed unit writes the same bytes."""
+    from pipeline.config import tiny_job
+    from pipeline.library import (
+        STAGES,
+        extract_config,
+        precomputed_semantics,
+        train_preset,
+        with_view_labels,
+    )
+    from pipeline.stages import StageContext, run_unit
+    from splatlabel.data import open_sequence
+    from splatlabel.extract import frame_jobs, view_labels
+
+    cfg = tiny_job(str(synthetic_urban), str(tmp_path / "store"))
+    store, chunk = Store(cfg.store), {"index": 0, "start": 0, "stop": 4}
+    args = {"config": cfg, "store": store, "seq": "00", "unit": "000",
+            "params": {"chunk": 0, "start": 0, "stop": 4}}
+    precomputed = run_unit(STAGES["precompute"], args)
+    views = run_unit(STAGES["views"], args, precomputed)
+    assert views.status == DONE, views.error
+    assert views.manifest.inputs == {"precompute/000": precomputed.manifest.digest}
+    assert views.manifest.config_hash == stage_config_hash(cfg, "views")
+    ctx = StageContext(cfg, "00", "extract", "000-b000", {"chunks": [chunk]}, store, tmp_path)
+    seq = open_sequence(synthetic_urban)
+    jobs = with_view_labels(ctx, frame_jobs(seq, [1, 3]), {"views/000": views.manifest})
+    expected = view_labels(seq, precomputed_semantics(ctx, precomputed.manifest), range(0, 4),
+                           [1, 3], extract_config(ctx).view_check.voting,
+                           cams=tuple(train_preset(ctx).data.cams))
+    for job_ in jobs:
+        assert job_.view_labels.dtype == np.int64
+        assert np.array_equal(job_.view_labels, expected[job_.index])
+    again = run_unit(STAGES["views"], dict(args, config=dataclasses.replace(cfg, force=True)),
+                     precomputed)
+    assert again.status == DONE and again.manifest.digest == views.manifest.digest
+
+
+def test_stored_view_labels_fail_clearly_naming_the_file(tmp_path, monkeypatch):
+    from pipeline.library import read_view_labels, write_view_labels
+    from splatlabel.errors import DataError
+    from splatlabel.extract import FrameJob
+
+    path = tmp_path / "view_labels.npz"
+    write_view_labels(path, {4: np.array([0, -1, 2]), 5: np.array([1, 1])})
+    first = path.read_bytes()
+    monkeypatch.setattr(time, "time", lambda: 2e9)  # another day: np.savez would stamp it
+    write_view_labels(path, {4: np.array([0, -1, 2]), 5: np.array([1, 1])})
+    assert path.read_bytes() == first
+    with np.load(path) as stored:
+        assert stored.files == ["4", "5"] and stored["4"].dtype == np.int16
+
+    def frame(index: int, points: int) -> FrameJob:
+        return FrameJob(index, f"{index:06d}", np.zeros((points, 4), np.float32), np.eye(4))
+
+    (read,) = read_view_labels(path, "store/views.npz", [frame(4, 3)])
+    assert read.view_labels.tolist() == [0, -1, 2]
+    with pytest.raises(DataError, match=r"store/views.npz: no view labels of frame 6"):
+        read_view_labels(path, "store/views.npz", [frame(6, 3)])
+    with pytest.raises(DataError, match=r"store/views.npz: view labels of frame 5 have shape "
+                                        r"\(2,\); its scan has 3 points"):
+        read_view_labels(path, "store/views.npz", [frame(5, 3)])
+    path.write_bytes(b"truncated")
+    with pytest.raises(DataError, match="store/views.npz: not a view-label archive"):
+        read_view_labels(path, "store/views.npz", [frame(4, 3)])

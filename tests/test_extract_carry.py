@@ -13,10 +13,13 @@ from splatlabel.errors import ConfigError
 from splatlabel.extract import (
     DEFAULT,
     GAUSSIAN_OCCUPANCY,
+    CarriedLidar,
     ChunkPart,
     ExtractConfig,
+    FreeSpaceConfig,
     StitchedStates,
     carried_lidar,
+    free_space,
     lidar_at,
     occupancy_grid,
 )
@@ -136,11 +139,70 @@ def test_a_frame_evaluates_each_chunk_model_once_for_labels_and_surface():
     assert calls == [0.0, 1.0]
 
 
+def static_road_lidar(points: np.ndarray) -> tuple[CarriedLidar, object]:
+    """Returns [P, 3] of frame 0, each owned by its own static Gaussian (the road under a
+    car that drove on keeps owning the car's returns), and that Gaussian state."""
+    points = np.asarray(points, np.float32)
+    state = gaussian_set(points.astype(np.float64), BUILDING)
+    owner = np.arange(len(points), dtype=np.int64)
+    return CarriedLidar(points, np.zeros(len(points), np.int32), owner, points.copy()), state
+
+
+def test_carried_returns_the_frame_sees_through_are_dropped():
+    # frame 1's sweep hits a wall 20 m ahead; frame 0 left returns along that ray: in front of
+    # the wall (the sensor saw empty space there: a trail), within the margin of it, behind it
+    wall = np.array([[20.0, 0.0, 0.0]], np.float32)
+    lidar, state = static_road_lidar([[5.0, 0.0, 0.0], [19.85, 0.0, 0.0], [30.0, 0.0, 0.0],
+                                      [0.0, 8.0, 0.0]])  # the last: a ray with no return
+    free = free_space(wall, EYE, FreeSpaceConfig())
+    assert free.passed(np.array([[5.0, 0.0, 0.0], [0.0, 0.0, 5.0]])).tolist() == [True, False]
+    kept = lidar_at(lidar, state, 1, DEFAULT, free)
+    assert as_set(kept) == {(19.85, 0.0, 0.0), (30.0, 0.0, 0.0), (0.0, 8.0, 0.0)}
+    assert len(lidar_at(lidar, state, 1, DEFAULT)) == 4  # no carving without the free space
+    assert free_space(wall, EYE, FreeSpaceConfig(enabled=False)) is None
+
+
+def test_the_frames_own_returns_are_never_carved():
+    lidar, state = static_road_lidar([[5.0, 0.0, 0.0]])
+    free = free_space(np.array([[20.0, 0.0, 0.0]], np.float32), EYE, FreeSpaceConfig())
+    assert as_set(lidar_at(lidar, state, 0, DEFAULT, free)) == {(5.0, 0.0, 0.0)}
+
+
+def test_a_ray_grazing_an_edge_counts_as_stopped_by_it():
+    # a pole 10 m ahead, one azimuth bin (0.2 deg) beside the ray to a carried return at 12 m
+    # whose own bin saw the wall behind: the 3x3 neighbourhood's nearest return stops it
+    beside = 10.0 * np.array([np.cos(np.radians(0.25)), np.sin(np.radians(0.25)), 0.0])
+    sweep = np.array([[20.0, 0.0, 0.0], beside], np.float32)
+    lidar, state = static_road_lidar([[12.0, 0.0, 0.0]])
+    grazed = lidar_at(lidar, state, 1, DEFAULT, free_space(sweep, EYE, FreeSpaceConfig()))
+    narrow = free_space(sweep, EYE, FreeSpaceConfig(window=1))
+    assert len(grazed) == 1 and len(lidar_at(lidar, state, 1, DEFAULT, narrow)) == 0
+
+
+def test_returns_later_sweeps_saw_through_are_transient():
+    # a car stands at 5 m in sweep 0 and has gone in sweeps 1 and 2, which see a wall at 20 m
+    # through its place; the static road Gaussian under it owns its return
+    state = gaussian_set(np.array([[5.0, 0.0, -0.3], [20.0, 0.0, 0.0]]), BUILDING)
+    scans = [np.array([[5.0, 0.0, 0.0]], np.float32)] + 2 * [np.array([[20.0, 0.0, 0.0]],
+                                                                       np.float32)]
+    lidar = carried_lidar(lambda t: state, [0.0, 0.5, 1.0], [0, 1, 2], scans, [EYE] * 3, DEFAULT)
+    assert lidar.seen_through.tolist() == [2, 0, 0]
+    assert as_set(lidar_at(lidar, state, 0, DEFAULT)) == {(5.0, 0.0, 0.0), (20.0, 0.0, 0.0)}
+    assert as_set(lidar_at(lidar, state, 1, DEFAULT)) == {(20.0, 0.0, 0.0)}  # no trail
+    lenient = replace(DEFAULT, carry=CarryConfig(free_space=FreeSpaceConfig(transient_sweeps=3)))
+    assert len(lidar_at(lidar, state, 1, lenient)) == 3
+    off = replace(DEFAULT, carry=CarryConfig(free_space=FreeSpaceConfig(enabled=False)))
+    assert carried_lidar(lambda t: state, [0.0, 0.5, 1.0], [0, 1, 2], scans, [EYE] * 3,
+                         off).seen_through is None
+
+
 def test_bad_carry_and_geometry_settings_are_refused():
     with pytest.raises(ConfigError, match="geometry"):
         ExtractConfig(occupancy=OccupancyConfig(geometry="voxels"))
     with pytest.raises(ConfigError, match="carry"):
         ExtractConfig(carry=CarryConfig(stride=0))
+    with pytest.raises(ConfigError, match="free_space"):
+        ExtractConfig(carry=CarryConfig(free_space=FreeSpaceConfig(window=0)))
 
 
 def test_real_static_scene_keeps_every_sweep_and_covers_the_input_occupancy(kitti_mini):
@@ -162,10 +224,17 @@ def test_real_static_scene_keeps_every_sweep_and_covers_the_input_occupancy(kitt
     _, first = np.unique(np.floor(world[labelled] / 0.3).astype(np.int64), axis=0,
                          return_index=True)
     state = gaussian_set(world[labelled][first], classes[labelled][first], scale=0.15)
+    uncarved = replace(DEFAULT, carry=CarryConfig(free_space=FreeSpaceConfig(enabled=False)))
     lidar = carried_lidar(lambda t: state, [0.0, 0.5, 1.0], frames, scans, seq.poses[:3],
-                          DEFAULT)
-    kept = lidar_at(lidar, state, 0, DEFAULT)
+                          uncarved)
+    kept = lidar_at(lidar, state, 0, uncarved)
     assert len(kept) == len(world)
+    # the scene is static: the sweeps' rays see through almost none of each other's returns
+    carved = carried_lidar(lambda t: state, [0.0, 0.5, 1.0], frames, scans, seq.poses[:3],
+                           DEFAULT)
+    free = free_space(scans[0], seq.pose(0), DEFAULT.carry.free_space)
+    dropped = len(kept) - len(lidar_at(carved, state, 0, DEFAULT, free))
+    assert 0 < dropped < 0.01 * (len(world) - len(scans[0]))
     labels, _ = occupancy_grid(state, seq.pose(0), DEFAULT, surface_world=kept,
                                points_lidar=seq.scan(0))
     assert labels.shape == SSC_GRID.dims

@@ -1,7 +1,13 @@
 """Label extraction from fitted Gaussians: geometry filter, point labels with confidence,
 semantic occupancy at any voxel size, chunk stitching and the evaluator's output files."""
 
-from splatlabel.extract.carry import CarriedLidar, carried_lidar, lidar_at
+from splatlabel.extract.carry import (
+    CarriedLidar,
+    FreeSpace,
+    carried_lidar,
+    free_space,
+    lidar_at,
+)
 from splatlabel.extract.config import (
     DEFAULT,
     GAUSSIAN_OCCUPANCY,
@@ -9,6 +15,7 @@ from splatlabel.extract.config import (
     PRESETS,
     CarryConfig,
     ExtractConfig,
+    FreeSpaceConfig,
     GeometryFilterConfig,
     OccupancyConfig,
     PointLabelConfig,
@@ -39,7 +46,8 @@ from splatlabel.extract.views import view_labels
 from splatlabel.extract.writers import read_voxels, write_points, write_voxels
 
 __all__ = [
-    "CarriedLidar", "carried_lidar", "lidar_at", "CarryConfig", "GAUSSIAN_OCCUPANCY",
+    "CarriedLidar", "FreeSpace", "carried_lidar", "free_space", "lidar_at", "FreeSpaceConfig",
+    "CarryConfig", "GAUSSIAN_OCCUPANCY",
     "DEFAULT", "NO_GEOMETRY_FILTER", "PRESETS", "ExtractConfig", "GeometryFilterConfig",
     "OccupancyConfig", "PointLabelConfig", "StitchConfig", "preset", "with_voxel_size",
     "FrameJob", "FrameSummary", "extract_frames", "frame_jobs", "LidarSupport",

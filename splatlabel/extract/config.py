@@ -46,12 +46,27 @@ class PointLabelConfig:
 
 
 @dataclass(frozen=True)
+class FreeSpaceConfig:
+    """Carried returns that the frame's own sweep saw through are dropped (`carry.FreeSpace`)."""
+
+    enabled: bool = True  # False = every return the model keeps still occupies its voxel
+    margin: float = 0.3  # metres a carried return must lie in front of its ray's nearest return
+    azimuth_res_deg: float = 0.2  # ray-bin width (a 1800-step spinning LiDAR's spacing)
+    elevation_res_deg: float = 0.4  # ray-bin height (about a 64-beam sensor's spacing)
+    window: int = 3  # bins around a ray whose nearest return also stops it (grazed edges)
+    transient_sweeps: int = 2  # a return this many of the chunk's other sweeps saw through is
+    # transient (a moving actor's), kept in its own frame only; 2 tolerates one stray ray
+
+
+@dataclass(frozen=True)
 class CarryConfig:
     """The chunk's LiDAR returns kept at another frame's time (`splatlabel.extract.carry`)."""
 
     still_tolerance: float = 0.1  # metres an owning Gaussian may move and its returns still count
     carry_moving: bool = False  # returns of moved owners travel with them (False: dropped)
     stride: int = 1  # every stride-th return of each sweep is kept (memory of long chunks)
+    free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)  # carving by the
+    # frame's own rays: what a moving actor left where the sensor now sees through is no trail
 
 
 OCCUPANCY_GEOMETRIES = ("lidar", "gaussians")
@@ -145,6 +160,10 @@ def validate(config: ExtractConfig) -> None:
                           f"got {config.occupancy.geometry!r}")
     if config.carry.still_tolerance < 0 or config.carry.stride < 1:
         raise ConfigError(f"invalid carry settings {config.carry}")
+    free = config.carry.free_space
+    if free.margin < 0 or min(free.window, free.transient_sweeps) < 1 or min(free.azimuth_res_deg,
+                                                 free.elevation_res_deg) <= 0:
+        raise ConfigError(f"invalid carry.free_space settings {free}")
     if config.filter.voxel_size <= 0 or config.filter.min_points < 1 or config.filter.dilation < 0:
         raise ConfigError(f"invalid geometry filter settings {config.filter}")
     if config.stitch.mode not in ("central", "blend"):

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from splatlabel.extract.carry import free_space
 from splatlabel.extract.config import DEFAULT, ExtractConfig
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.knn import StaticTreeCache
@@ -91,10 +92,13 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
         occupied = -1
         if occupancy:
             grid = config.occupancy.grid
+            carried = None
+            if surface:
+                carried = surface(job.index,
+                                  free_space(job.points, job.pose, config.carry.free_space))
             labels, invalid = occupancy_grid(state, job.pose, config, grid,
                                              points_lidar=job.points, support=support,
-                                             extra_scans=job.extra_scans,
-                                             surface_world=surface(job.index) if surface else None)
+                                             extra_scans=job.extra_scans, surface_world=carried)
             write_voxels(out_dir, job.frame_id, labels, invalid, grid, config.write_parquet)
             occupied = int(np.count_nonzero(labels))
         summaries.append(FrameSummary(job.frame_id, num, mean_conf, low, occupied,

@@ -37,7 +37,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.ndimage import maximum_filter
 from scipy.spatial import cKDTree
 
 from splatlabel.classes import index_to_raw
@@ -52,6 +51,7 @@ from splatlabel.extract.gaussians import (
 )
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.points import informative_rows, usable_gaussians
+from splatlabel.extract.rays import RayBins, farthest_returns
 from splatlabel.model.state import GaussianFrameState
 
 # Voxel centres converted to angles per slab when judging observation (memory bound).
@@ -270,30 +270,17 @@ def observed_voxels(points_lidar: np.ndarray, grid: VoxelGrid, cfg: OccupancyCon
     points_lidar: [N, >=3] the scan in its own LiDAR coordinates (rays start at its origin);
     scan_to_frame: [4, 4] that LiDAR's pose in the grid's frame (None = the grid's own scan).
     """
-    n_az = int(np.ceil(360.0 / cfg.azimuth_res_deg))
-    n_el = int(np.ceil(180.0 / cfg.elevation_res_deg))
+    bins = RayBins(cfg.azimuth_res_deg, cfg.elevation_res_deg)
     points = np.asarray(points_lidar, dtype=np.float64)[:, :3]
-    az, el, rng = _spherical(points, n_az, n_el)
-    reach = np.zeros((n_el, n_az), dtype=np.float32)
-    np.maximum.at(reach, (el, az), rng.astype(np.float32))
-    reach = maximum_filter(reach, size=cfg.fill_bins, mode=("nearest", "wrap"))
+    reach = farthest_returns(points, bins, cfg.fill_bins)
     to_scan = np.eye(4) if scan_to_frame is None else np.linalg.inv(scan_to_frame)
     centres = grid.centers().reshape(-1, 3)
     observed = np.empty(len(centres), dtype=bool)
     for start in range(0, len(centres), OBSERVE_SLAB):
-        slab = transform_points(to_scan, centres[start:start + OBSERVE_SLAB])
-        s_az, s_el, s_rng = _spherical(slab, n_az, n_el)
-        observed[start:start + len(slab)] = s_rng <= reach[s_el, s_az]
+        el, az, rng = bins.locate(transform_points(to_scan, centres[start:start + OBSERVE_SLAB]))
+        observed[start:start + len(rng)] = rng <= reach[el, az]
     frame_points = points if scan_to_frame is None else transform_points(scan_to_frame, points)
     return observed.reshape(grid.dims) | grid.occupied_by(frame_points)  # voxels holding a return
-
-
-def _spherical(xyz: np.ndarray, n_az: int, n_el: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(azimuth bin [N], elevation bin [N], range [N]) of points xyz [N, 3] seen from the origin."""
-    horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
-    az = ((np.arctan2(xyz[:, 1], xyz[:, 0]) + np.pi) / (2 * np.pi) * n_az).astype(np.int64) % n_az
-    el = ((np.arctan2(xyz[:, 2], horizontal) + np.pi / 2) / np.pi * n_el).astype(np.int64)
-    return az, np.clip(el, 0, n_el - 1), np.hypot(horizontal, xyz[:, 2])
 
 
 def surface_voxels(surface_world: np.ndarray, pose: np.ndarray, grid: VoxelGrid) -> np.ndarray:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from splatlabel.extract.carry import CarriedLidar, lidar_at
+from splatlabel.extract.carry import CarriedLidar, FreeSpace, lidar_at
 from splatlabel.extract.config import ExtractConfig, StitchConfig
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.points import usable_gaussians
@@ -161,15 +161,16 @@ class StitchedStates:
             accumulated += weight
         return state
 
-    def surface(self, index: int) -> np.ndarray | None:
+    def surface(self, index: int, free: FreeSpace | None = None) -> np.ndarray | None:
         """float32 [M, 3] world LiDAR returns that hold at frame `index`: the union over the
-        chunks holding it (`splatlabel.extract.carry.lidar_at`); None if no part has any."""
+        chunks holding it (`splatlabel.extract.carry.lidar_at`, carved by the frame's own
+        sweep's `free` space); None if no part has any."""
         found = []
         for position, _ in frame_weights([p.chunk for p in self.parts], index):
             lidar = self.parts[position].lidar
             if lidar is not None:
                 found.append(lidar_at(lidar, self.model_state(position, index), index,
-                                      self.config))
+                                      self.config, free))
         return np.concatenate(found) if found else None
 
 

@@ -51,7 +51,10 @@ class FreeSpace:
 
     def passed(self, points_world: np.ndarray) -> np.ndarray:
         """bool [P]: the sweep's rays passed through each world point [P, 3]."""
-        el, az, rng = self.bins.locate(transform_points(self.world_to_lidar, points_world))
+        # float32 (about 0.1 mm at 1 km): a chunk's millions of returns are tested per sweep
+        transform = self.world_to_lidar.astype(np.float32)
+        local = np.asarray(points_world, dtype=np.float32) @ transform[:3, :3].T + transform[:3, 3]
+        el, az, rng = self.bins.locate(local)
         return rng < self.near[el, az] - self.margin
 
 

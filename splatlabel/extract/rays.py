@@ -28,9 +28,12 @@ class RayBins:
                 int(np.ceil(360.0 / self.azimuth_res_deg)))
 
     def locate(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(elevation bin [N], azimuth bin [N], range [N]) of points xyz [N, 3] (sensor frame)."""
+        """(elevation bin [N], azimuth bin [N], range [N]) of points xyz [N, 3] (sensor frame),
+        computed in xyz's float precision (float32 halves the time of millions of returns)."""
         n_el, n_az = self.shape
-        xyz = np.asarray(xyz, dtype=np.float64)
+        xyz = np.asarray(xyz)
+        if not np.issubdtype(xyz.dtype, np.floating):
+            xyz = xyz.astype(np.float64)
         horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
         az = ((np.arctan2(xyz[:, 1], xyz[:, 0]) + np.pi) / (2 * np.pi) * n_az).astype(np.int64)
         el = ((np.arctan2(xyz[:, 2], horizontal) + np.pi / 2) / np.pi * n_el).astype(np.int64)

@@ -196,13 +196,76 @@ def test_returns_later_sweeps_saw_through_are_transient():
                          off).seen_through is None
 
 
+def test_the_azimuth_neighbourhood_wraps_around_behind_the_sensor():
+    # a return at +179.95 deg whose own bin saw a wall at 20 m; a pole at 10 m at -179.95 deg,
+    # one bin over across the +-180 deg seam, stops the ray as the 3x3 neighbourhood should
+    def at(azimuth_deg: float, r: float) -> list[float]:
+        a = np.radians(azimuth_deg)
+        return [r * np.cos(a), r * np.sin(a), 0.0]
+
+    lidar, state = static_road_lidar([at(179.95, 12.0)])
+    sweep = np.array([at(179.95, 20.0), at(-179.95, 10.0)], np.float32)
+    assert len(lidar_at(lidar, state, 1, DEFAULT, free_space(sweep, EYE, FreeSpaceConfig()))) == 1
+    alone = free_space(sweep[:1], EYE, FreeSpaceConfig())
+    assert len(lidar_at(lidar, state, 1, DEFAULT, alone)) == 0
+
+
+def test_only_sweeps_within_the_window_count():
+    state = gaussian_set(np.array([[5.0, 0.0, -0.3], [20.0, 0.0, 0.0]]), BUILDING)
+    scans = [np.array([[5.0, 0.0, 0.0]], np.float32)] + 4 * [np.array([[20.0, 0.0, 0.0]],
+                                                                       np.float32)]
+    times, frames = [0.0, 0.25, 0.5, 0.75, 1.0], [0, 1, 2, 3, 4]
+    narrow = replace(DEFAULT, carry=CarryConfig(free_space=FreeSpaceConfig(sweep_window=2)))
+    for config, expected in ((DEFAULT, 4), (narrow, 2)):
+        lidar = carried_lidar(lambda t: state, times, frames, scans, [EYE] * 5, config)
+        assert lidar.seen_through[0] == expected  # the car's return, seen through by sweeps 1-4
+
+
+def test_stitched_frames_carve_with_the_frames_own_rays(tmp_path):
+    # frame 1 of a two-frame chunk: its sweep sees a wall at 20 m through the place where frame
+    # 0's car stood, whose return the static road Gaussian owns; the written grid has no trail
+    from splatlabel.extract import FrameJob, extract_frames, read_voxels
+
+    road, both = static_road_lidar([[5.0, 0.0, 0.0], [20.0, 0.0, 0.0]])
+    lidar = replace(road, frame=np.array([0, 1], np.int32))  # the wall return is frame 1's own
+    states = StitchedStates([ChunkPart(TwoFrameChunk(), lambda t: both, None, lidar)], DEFAULT)
+    sweep = np.array([[20.0, 0.0, 0.0]], np.float32)
+    assert len(states.surface(1)) == 2  # without the frame's rays the trail return is kept
+    assert as_set(states.surface(1, free_space(sweep, EYE, FreeSpaceConfig()))) == as_set(sweep)
+    grid = VoxelGrid(origin=(-2.0, -4.0, -1.0), voxel_size=0.2, dims=(120, 40, 10))
+    config = replace(DEFAULT, occupancy=replace(DEFAULT.occupancy, grid=grid))
+    extract_frames(states, [FrameJob(1, "000001", sweep, EYE)], tmp_path, config, points=False)
+    labels, _ = read_voxels(tmp_path, "000001", grid)
+    assert labels[tuple(grid.index_of(np.array([[5.0, 0.0, 0.0]]))[0])] == 0
+    assert labels[tuple(grid.index_of(sweep)[0])] == BUILDING_RAW
+
+
+def test_counts_computed_once_per_chunk_give_the_same_lidar_and_are_checked():
+    from splatlabel.extract import transient_counts
+
+    state = gaussian_set(np.array([[5.0, 0.0, -0.3], [20.0, 0.0, 0.0]]), BUILDING)
+    scans = [np.array([[5.0, 0.0, 0.0]], np.float32)] + 2 * [np.array([[20.0, 0.0, 0.0]],
+                                                                       np.float32)]
+    args = (lambda t: state, [0.0, 0.5, 1.0], [4, 5, 6], scans, [EYE] * 3, DEFAULT)
+    counts = transient_counts([4, 5, 6], scans, [EYE] * 3, DEFAULT.carry)
+    assert {f: c.tolist() for f, c in counts.items()} == {4: [2], 5: [0], 6: [0]}
+    given = carried_lidar(*args, counts=counts)
+    assert np.array_equal(given.seen_through, carried_lidar(*args).seen_through)
+    with pytest.raises(ValueError, match="frame 5 have shape"):
+        carried_lidar(*args, counts={**counts, 5: np.zeros(3, np.int16)})
+    with pytest.raises(ValueError, match="no transient counts for frame 6"):
+        carried_lidar(*args, counts={4: counts[4], 5: counts[5]})
+
+
 def test_bad_carry_and_geometry_settings_are_refused():
     with pytest.raises(ConfigError, match="geometry"):
         ExtractConfig(occupancy=OccupancyConfig(geometry="voxels"))
     with pytest.raises(ConfigError, match="carry"):
         ExtractConfig(carry=CarryConfig(stride=0))
-    with pytest.raises(ConfigError, match="free_space"):
-        ExtractConfig(carry=CarryConfig(free_space=FreeSpaceConfig(window=0)))
+    for bad in (FreeSpaceConfig(window=0), FreeSpaceConfig(window=2),
+                FreeSpaceConfig(margin=float("nan")), FreeSpaceConfig(sweep_window=0)):
+        with pytest.raises(ConfigError, match="free_space"):
+            ExtractConfig(carry=CarryConfig(free_space=bad))
 
 
 def test_real_static_scene_keeps_every_sweep_and_covers_the_input_occupancy(kitti_mini):

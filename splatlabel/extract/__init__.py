@@ -7,6 +7,7 @@ from splatlabel.extract.carry import (
     carried_lidar,
     free_space,
     lidar_at,
+    transient_counts,
 )
 from splatlabel.extract.config import (
     DEFAULT,
@@ -47,6 +48,7 @@ from splatlabel.extract.writers import read_voxels, write_points, write_voxels
 
 __all__ = [
     "CarriedLidar", "FreeSpace", "carried_lidar", "free_space", "lidar_at", "FreeSpaceConfig",
+    "transient_counts",
     "CarryConfig", "GAUSSIAN_OCCUPANCY",
     "DEFAULT", "NO_GEOMETRY_FILTER", "PRESETS", "ExtractConfig", "GeometryFilterConfig",
     "OccupancyConfig", "PointLabelConfig", "StitchConfig", "preset", "with_voxel_size",

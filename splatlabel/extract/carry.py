@@ -9,22 +9,25 @@ moved are dropped (``carry_moving=False``) or moved along with their owner (``Tr
 i's own sweep is always kept. The model is not always right about owners: the static road
 Gaussian under a car that has driven on may own the car's returns. The rays say more: a return
 that a sweep passed through, well in front of the nearest return of its ray (`FreeSpace`), was
-empty space at that sweep's time. A carried return is dropped when frame i's own rays passed
-through it, or when `transient_sweeps` of the chunk's other sweeps did (`seen_through`): a
-static surface is never seen through, a moving actor's old place by nearly every later sweep.
+empty space at that sweep's time. A still owner's carried return is dropped when frame i's own
+rays passed through it, or when `transient_sweeps` of the other sweeps within `sweep_window`
+frames did (`seen_through`): a static surface is rarely seen through, a moving actor's old place
+by nearly every later sweep. (Returns that `carry_moving` moves with their owner skip the second
+test, since their old place says nothing of the new one; frame i's rays still carve them.)
 Occupancy then marks the voxels holding these returns
 (`OccupancyConfig.geometry = "lidar"`), and the Gaussians' semantic field gives their class.
 
-Measured on the urban 40-frame chunk (small preset; benchmarks/README.md): geometric IoU 48.6
-(precision 94.8 %) against 28.4 for Gaussian ellipsoids and 46.8 for plain aggregation, with a
-trail fraction of 0.31 against 2.63 for plain aggregation. Carving by the frame's own rays took
-the urban trail fraction from 0.33 to 0.11, carving by the other sweeps as well to 0.007, with
-IoU 49.5 -> 50.3; on highway 0.27 -> 0.14 -> 0.012 and IoU 64.9 -> 67.0 (frames 0/10/20/30).
+Measured on the urban 40-frame chunk (small preset; benchmarks/README.md): before the carving,
+geometric IoU 48.6 (precision 94.8 %) against 28.4 for Gaussian ellipsoids and 46.8 for plain
+aggregation, with a trail fraction of 0.31 against 2.63 for plain aggregation. On the session-7
+models (frames 0/10/20/30), carving by the frame's own rays took the urban trail fraction from
+0.33 to 0.11, carving by the other sweeps as well to 0.007, with IoU 49.5 -> 50.3; on highway
+0.27 -> 0.14 -> 0.012 with IoU 62.9 -> 67.0.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,29 +98,65 @@ def owners(state: GaussianFrameState, points_world: np.ndarray, config: ExtractC
 
 
 def seen_through(points: np.ndarray, frame: np.ndarray,
-                 sweeps: Sequence[tuple[int, FreeSpace]]) -> np.ndarray:
-    """int16 [P]: how many of the sweeps (frame index, FreeSpace) other than its own passed
-    through each return points [P, 3] of sweep frame [P]. A static surface is never seen
-    through; what a moving actor left behind is, by nearly every later sweep."""
+                 sweeps: Iterable[tuple[int, FreeSpace]], window: int) -> np.ndarray:
+    """int16 [P]: how many of the sweeps (frame index, FreeSpace), other than its own and at
+    most `window` frames from it, passed through each return points [P, 3] of sweep frame [P].
+    A static surface is rarely seen through; what a moving actor left behind is, by nearly every
+    later sweep. The window keeps the cost linear in the chunk's length."""
     count = np.zeros(len(points), dtype=np.int16)
     for index, free in sweeps:
-        count += free.passed(points) & (frame != index)
+        rows = np.flatnonzero((np.abs(frame - index) <= window) & (frame != index))
+        count[rows] += free.passed(points[rows])
     return count
+
+
+def sweep_returns(scans: Sequence[np.ndarray], poses: Sequence[np.ndarray],
+                  stride: int) -> list[np.ndarray]:
+    """float32 [N_j // stride (rounded up), 3] world positions of every stride-th return of each
+    sweep: the returns a CarriedLidar holds. scans: [N_j, >=3] LiDAR; poses: [4, 4] to world."""
+    return [transform_points(pose, np.asarray(scan)[::stride, :3]).astype(np.float32)
+            for scan, pose in zip(scans, poses, strict=True)]
+
+
+def transient_counts(frames: Sequence[int], scans: Sequence[np.ndarray],
+                     poses: Sequence[np.ndarray], cfg: CarryConfig) -> dict[int, np.ndarray]:
+    """Frame index -> int16 [N_j // stride (rounded up)]: for each of its sweep's kept returns,
+    how many other sweeps within `free_space.sweep_window` frames saw through it (`seen_through`).
+
+    It needs no model, so the pipeline computes it once per chunk, beside training, instead of
+    in every extract task (its cost grows with sweeps x returns).
+    """
+    world = sweep_returns(scans, poses, cfg.stride)
+    if not world:
+        return {}
+    frame = np.concatenate([np.full(len(w), f, dtype=np.int32)
+                            for f, w in zip(frames, world, strict=True)])
+    # one range image at a time: 3 MB each at the default bins
+    sweeps = ((f, free_space(scan, pose, cfg.free_space))
+              for f, scan, pose in zip(frames, scans, poses, strict=True))
+    count = seen_through(np.concatenate(world), frame, sweeps, cfg.free_space.sweep_window)
+    bounds = np.cumsum([len(w) for w in world])[:-1]
+    return dict(zip(frames, np.split(count, bounds), strict=True))
 
 
 def carried_lidar(state_at: StateAt, times: Sequence[float], frames: Sequence[int],
                   scans: Sequence[np.ndarray], poses: Sequence[np.ndarray], config: ExtractConfig,
-                  support: LidarSupport | None = None) -> CarriedLidar:
-    """Tag every return of a chunk's sweeps with its owning Gaussian, and count the sweeps that
-    saw through it.
+                  support: LidarSupport | None = None,
+                  counts: Mapping[int, np.ndarray] | None = None) -> CarriedLidar:
+    """Tag every return of a chunk's sweeps with its owning Gaussian and, with free-space
+    carving on, the number of other sweeps that saw through it.
 
     times: normalised chunk time of each sweep; frames: their sequence frame indices; scans:
-    [N_j, >=3] LiDAR coordinates; poses: [4, 4] LiDAR-to-world; support: the geometry filter's.
+    [N_j, >=3] LiDAR coordinates; poses: [4, 4] LiDAR-to-world; support: the geometry filter's;
+    counts: `transient_counts` of these sweeps, when already computed (else computed here).
     """
     cfg = config.carry
-    parts: dict[str, list[np.ndarray]] = {"points": [], "frame": [], "owner": [], "means": []}
-    for t, frame, scan, pose in zip(times, frames, scans, poses, strict=True):
-        world = transform_points(pose, np.asarray(scan)[::cfg.stride, :3]).astype(np.float32)
+    if cfg.free_space.enabled and counts is None:
+        counts = transient_counts(frames, scans, poses, cfg)
+    parts: dict[str, list[np.ndarray]] = {"points": [], "frame": [], "owner": [], "means": [],
+                                          "count": []}
+    returns = sweep_returns(scans, poses, cfg.stride)
+    for t, frame, world in zip(times, frames, returns, strict=True):
         state = state_at(float(t))
         owner = owners(state, world, config, support, config.points.workers)
         if owner is None:
@@ -126,17 +165,25 @@ def carried_lidar(state_at: StateAt, times: Sequence[float], frames: Sequence[in
         parts["frame"].append(np.full(len(world), frame, dtype=np.int32))
         parts["owner"].append(owner)
         parts["means"].append(np.asarray(state.means, dtype=np.float32)[owner])
+        if cfg.free_space.enabled:
+            parts["count"].append(checked_counts(counts, frame, len(world)))
     if not parts["points"]:
         empty = np.zeros((0, 3), dtype=np.float32)
         return CarriedLidar(empty, np.zeros(0, np.int32), np.zeros(0, np.int64), empty)
-    points, frame, owner, means = (np.concatenate(parts[k])
-                                   for k in ("points", "frame", "owner", "means"))
-    count = None
-    if cfg.free_space.enabled:
-        sweeps = [(f, free_space(scan, pose, cfg.free_space))
-                  for f, scan, pose in zip(frames, scans, poses, strict=True)]
-        count = seen_through(points, frame, sweeps)
-    return CarriedLidar(points, frame, owner, means, count)
+    joined = [np.concatenate(parts[k]) for k in ("points", "frame", "owner", "means")]
+    count = np.concatenate(parts["count"]) if parts["count"] else None
+    return CarriedLidar(*joined, count)
+
+
+def checked_counts(counts: Mapping[int, np.ndarray], frame: int, returns: int) -> np.ndarray:
+    """int16 [returns]: the transient counts of one sweep; ValueError if they do not match it."""
+    if frame not in counts:
+        raise ValueError(f"no transient counts for frame {frame}")
+    values = np.asarray(counts[frame])
+    if values.shape != (returns,):
+        raise ValueError(f"transient counts of frame {frame} have shape {values.shape}; its "
+                         f"sweep keeps {returns} returns")
+    return values.astype(np.int16, copy=False)
 
 
 def lidar_at(lidar: CarriedLidar, state: GaussianFrameState, frame: int, config: ExtractConfig,
@@ -151,8 +198,9 @@ def lidar_at(lidar: CarriedLidar, state: GaussianFrameState, frame: int, config:
     move = np.asarray(state.means, dtype=np.float32)[lidar.owner] - lidar.owner_means
     alive = np.asarray(state.existence)[lidar.owner] > config.existence_threshold
     still = np.einsum("ij,ij->i", move, move) < cfg.still_tolerance ** 2
-    transient = (np.zeros(len(lidar), dtype=bool) if lidar.seen_through is None
-                 else lidar.seen_through >= cfg.free_space.transient_sweeps)
+    counted = lidar.seen_through is not None and cfg.free_space.enabled
+    transient = (lidar.seen_through >= cfg.free_space.transient_sweeps if counted
+                 else np.zeros(len(lidar), dtype=bool))
     # a still owner's returns count unless other sweeps saw through them; a moved owner's
     # returns travel with it (carry_moving), where their old place says nothing
     carried = alive & ~own & ((still & ~transient) | (cfg.carry_moving & ~still))

@@ -47,15 +47,17 @@ class PointLabelConfig:
 
 @dataclass(frozen=True)
 class FreeSpaceConfig:
-    """Carried returns that the frame's own sweep saw through are dropped (`carry.FreeSpace`)."""
+    """Carried returns that the sweeps saw through are dropped (`splatlabel.extract.carry`)."""
 
     enabled: bool = True  # False = every return the model keeps still occupies its voxel
     margin: float = 0.3  # metres a carried return must lie in front of its ray's nearest return
     azimuth_res_deg: float = 0.2  # ray-bin width (a 1800-step spinning LiDAR's spacing)
     elevation_res_deg: float = 0.4  # ray-bin height (about a 64-beam sensor's spacing)
-    window: int = 3  # bins around a ray whose nearest return also stops it (grazed edges)
-    transient_sweeps: int = 2  # a return this many of the chunk's other sweeps saw through is
+    window: int = 3  # odd; bins around a ray whose nearest return also stops it (grazed edges)
+    transient_sweeps: int = 2  # a still owner's return this many other sweeps saw through is
     # transient (a moving actor's), kept in its own frame only; 2 tolerates one stray ray
+    sweep_window: int = 20  # frames either side whose sweeps count (cost linear in the
+    # chunk's length instead of quadratic; 10 lost 0.15 IoU on highway, 20 lost 0.07)
 
 
 @dataclass(frozen=True)
@@ -161,9 +163,10 @@ def validate(config: ExtractConfig) -> None:
     if config.carry.still_tolerance < 0 or config.carry.stride < 1:
         raise ConfigError(f"invalid carry settings {config.carry}")
     free = config.carry.free_space
-    if free.margin < 0 or min(free.window, free.transient_sweeps) < 1 or min(free.azimuth_res_deg,
-                                                 free.elevation_res_deg) <= 0:
-        raise ConfigError(f"invalid carry.free_space settings {free}")
+    if (not free.margin >= 0 or free.window < 1 or free.window % 2 == 0
+            or min(free.transient_sweeps, free.sweep_window) < 1
+            or min(free.azimuth_res_deg, free.elevation_res_deg) <= 0):
+        raise ConfigError(f"invalid carry.free_space settings {free} (window must be odd)")
     if config.filter.voxel_size <= 0 or config.filter.min_points < 1 or config.filter.dilation < 0:
         raise ConfigError(f"invalid geometry filter settings {config.filter}")
     if config.stitch.mode not in ("central", "blend"):

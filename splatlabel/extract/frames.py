@@ -93,7 +93,7 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
         if occupancy:
             grid = config.occupancy.grid
             carried = None
-            if surface:
+            if surface and config.occupancy.geometry == "lidar":
                 carried = surface(job.index,
                                   free_space(job.points, job.pose, config.carry.free_space))
             labels, invalid = occupancy_grid(state, job.pose, config, grid,

@@ -1,5 +1,6 @@
 # Ray cluster launcher config for SplatLabel on AWS: a CPU head (driver, split, precompute, views,
-# extraction) and autoscaling spot GPU workers (g5.xlarge: 1x A10G, 4 vCPU) for chunk training.
+# transients, extraction) and autoscaling spot GPU workers (g5.xlarge: 1x A10G, 4 vCPU) for chunk
+# training.
 #
 #   ray get-auth-token --generate          # once: writes ~/.ray/auth_token (token auth, below)
 #   ray up cluster.yaml                    # start the head; GPU workers come and go with demand

@@ -175,16 +175,31 @@ def views_enabled(cfg: JobConfig) -> bool:
             and library_extract_config(cfg.extract).view_check.enabled)
 
 
+def transients_enabled(cfg: JobConfig) -> bool:
+    """Whether the job runs the per-chunk `transients` stage: the free-space count only sorts the
+    carried LiDAR returns of LiDAR-based occupancy, so it is needed when occupancy is written
+    from the returns and the resolved library config has free-space carving on."""
+    config = library_extract_config(cfg.extract)
+    return ("occupancy" in cfg.extract.outputs and config.occupancy.geometry == "lidar"
+            and config.carry.free_space.enabled)
+
+
 def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
     """The part of the config a stage's output depends on; only that enters its manifest hash.
 
     Keeping the parts separate means a changed voxel size re-runs extraction, not training. The
-    train, views and extract stages also hash the library configs they resolve to, so a store made
-    before a change of a preset or of the library's defaults is redone, not resumed as done.
+    train, views, transients and extract stages also hash the library configs they resolve to, so
+    a store made before a change of a preset or of the library's defaults is redone, not resumed
+    as done.
     """
     def labelling() -> dict[str, Any]:
         return {"extract": dataclasses.replace(cfg.extract, frames_per_batch=0),
                 "library": library_extract_config(cfg.extract)}
+
+    def transients() -> dict[str, Any]:
+        # the count reads the kept returns (stride) and the sweeps' free space, nothing else
+        carry = library_extract_config(cfg.extract).carry
+        return {"stride": carry.stride, "free_space": carry.free_space}
 
     # built lazily: resolving the library configs (a preset deep copy) only for the stage asked
     parts: dict[str, Callable[[], dict[str, Any]]] = {
@@ -196,6 +211,7 @@ def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
         # the views vote with the library's voting settings through the training cameras
         "views": lambda: {"voting": library_extract_config(cfg.extract).view_check.voting,
                           "cams": library_train_config(cfg.training).data.cams},
+        "transients": transients,
         "extract": labelling,
         "stitch": labelling,  # the same settings label the overlap frames
         "evaluate": dict,

@@ -1,10 +1,11 @@
 """Build and run the stage DAG of one sequence.
 
 split (one unit) runs first; its chunk table gives the rest of the plan:
-precompute/<c> -> train/<c> and (with the view check) precompute/<c> -> views/<c>, then
-extract/<c>-b<k> (frames of one chunk; from train/<c> and views/<c>) and
-stitch/<c>-<c+1>-b<k> (overlap frames, from both chunks' models and the first chunk's views)
--> evaluate/all.
+precompute/<c> -> train/<c>, (with the view check) precompute/<c> -> views/<c> and (with LiDAR
+occupancy carved by free space) split -> transients/<c>, then
+extract/<c>-b<k> (frames of one chunk; from train/<c>, views/<c> and transients/<c>) and
+stitch/<c>-<c+1>-b<k> (overlap frames, from both chunks' models and transients and the first
+chunk's views) -> evaluate/all.
 The driver dispatches a unit once its inputs are finished: a unit whose input failed is BLOCKED
 without a task, a unit whose committed manifest still matches is SKIPPED without a task (so a re-run
 of a finished job only reads manifests), and the rest become Ray tasks that get their inputs as
@@ -23,7 +24,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
-from .config import JobConfig, stage_config_hash, views_enabled
+from .config import JobConfig, stage_config_hash, transients_enabled, views_enabled
 from .faults import FaultPlan
 from .manifest import (
     BLOCKED,
@@ -84,33 +85,40 @@ def plan_chunk_units(split_meta: dict[str, Any], cfg: JobConfig) -> list[UnitPla
     blended by splatlabel.extract.StitchedStates), so a failed chunk blocks only its own frames.
     """
     chunks = {c["index"]: c for c in split_meta["chunks"]}
-    views = views_enabled(cfg)
-    units = [u for c in chunks.values() for u in chunk_units(c, views)]
-    labelling = labelling_units(split_meta, chunks, cfg.extract.frames_per_batch, views)
+    views, transients = views_enabled(cfg), transients_enabled(cfg)
+    units = [u for c in chunks.values() for u in chunk_units(c, views, transients)]
+    labelling = labelling_units(split_meta, chunks, cfg.extract.frames_per_batch, views,
+                                transients)
     units += labelling
     if split_meta.get("has_gt") and cfg.evaluate and cfg.only_chunks is None:
         units.append(UnitPlan("evaluate", SPLIT_UNIT, {}, tuple(u.key for u in labelling)))
     return units
 
 
-def chunk_units(chunk: dict[str, int], views: bool) -> list[UnitPlan]:
-    """precompute, train and (when `views`) the view check of one chunk. The view check votes
-    over all the chunk's frames, so it runs once here, not once per extract batch; it comes
-    after train in the plan so that training, the longest unit, is handed a CPU first."""
+def chunk_units(chunk: dict[str, int], views: bool, transients: bool) -> list[UnitPlan]:
+    """precompute, train, (when `views`) the view check and (when `transients`) the free-space
+    count of one chunk. Both span all the chunk's frames, so they run once here, not once per
+    extract batch. The view check comes after train in the plan so that training, the longest
+    unit, is handed a CPU first; the count needs no model, only split, so it runs beside
+    precompute and training."""
     name, own = chunk_name(chunk["index"]), (chunk["index"],)
     params = {"chunk": chunk["index"], "start": chunk["start"], "stop": chunk["stop"]}
     units = [UnitPlan("precompute", name, params, (f"split/{SPLIT_UNIT}",), own),
              UnitPlan("train", name, params, (f"precompute/{name}",), own)]
     if views:  # the views vote with the soft labels the chunk was trained on
         units.append(UnitPlan("views", name, params, (f"precompute/{name}",), own))
+    if transients:  # the chunk's scans and poses only
+        units.append(UnitPlan("transients", name, params, (f"split/{SPLIT_UNIT}",), own))
     return units
 
 
 def labelling_units(split_meta: dict[str, Any], chunks: dict[int, dict[str, int]], batch: int,
-                    views: bool) -> list[UnitPlan]:
+                    views: bool, transients: bool) -> list[UnitPlan]:
     """extract / stitch units in batches of `batch` frames. Their inputs are the models of the
-    chunks holding the frames and, with the view check, the views of the first of them (whose
-    labels cross-check the point confidence of a stitch too), so nothing else blocks them."""
+    chunks holding the frames, with the view check the views of the first of them (whose
+    labels cross-check the point confidence of a stitch too) and, with free-space carving, the
+    transient counts of every one of them (each chunk part carries its own chunk's returns), so
+    nothing else blocks them."""
     units = []
     for holders, frames in frame_groups(split_meta).items():
         stage = "extract" if len(holders) == 1 else "stitch"
@@ -118,6 +126,8 @@ def labelling_units(split_meta: dict[str, Any], chunks: dict[int, dict[str, int]
         inputs = tuple(f"train/{chunk_name(h)}" for h in holders)
         if views:
             inputs += (f"views/{chunk_name(holders[0])}",)
+        if transients:
+            inputs += tuple(f"transients/{chunk_name(h)}" for h in holders)
         for k in range(0, len(frames), batch):
             units.append(UnitPlan(
                 stage, f"{base}-b{k // batch:03d}",

@@ -12,6 +12,8 @@ import json
 import os
 import shutil
 import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +26,7 @@ from .config import (
     library_train_config,
     stable_hash,
     stage_config_hash,
+    transients_enabled,
     views_enabled,
 )
 from .stages import CACHE_ENV, StageContext, StageSpec
@@ -35,7 +38,9 @@ SEMANTICS_FILE = "semantics.parquet"  # precompute: soft labels (splatlabel.sema
 GAUSSIANS_FILE = "gaussians.parquet"  # train: the chunk's Gaussians (splatlabel.model I/O)
 VIEWS_FILE = "view_labels.npz"  # views: per frame (key: its position) the views' class per point
 VIEW_LABEL_DTYPE = np.int16  # stored class indices and -1 (unseen): a quarter of int64's bytes
-ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # the earliest zip timestamp, fixed: equal labels, equal bytes
+TRANSIENTS_FILE = "transients.npz"  # transients: per frame (key: its position) the sweeps that
+# saw through each kept return (splatlabel.extract.transient_counts)
+ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # the earliest zip timestamp, fixed: equal arrays, equal bytes
 TABLE_SETS = ("semantickitti19", "merged11", "categories6")  # class sets in the summary table
 
 
@@ -153,7 +158,9 @@ def extract_config(ctx: StageContext):
 
 def chunk_part(ctx: StageContext, seq, info: dict[str, int], inputs: dict, config):
     """One trained chunk for extraction: its model's state_at, its accumulated-LiDAR support and,
-    for LiDAR-based occupancy, its returns tagged with their Gaussians."""
+    for LiDAR-based occupancy, its returns tagged with their Gaussians and, with free-space
+    carving, with the transient counts its chunk's `transients` unit stored (read here rather
+    than recounted in every extract task: the count is the costliest part)."""
     from splatlabel.extract import ChunkPart, carried_lidar, support_from_scans
     from splatlabel.model import load_parquet
 
@@ -167,48 +174,85 @@ def chunk_part(ctx: StageContext, seq, info: dict[str, int], inputs: dict, confi
     lidar = None
     if "occupancy" in ctx.config.extract.outputs and config.occupancy.geometry == "lidar":
         times = [chunk.normalised_time(i) for i in frames]
-        lidar = carried_lidar(model.state_at, times, list(frames), scans, poses, config, support)
+        counts = None  # without free-space carving carried_lidar counts nothing
+        if transients_enabled(ctx.config):
+            counts = stored_transients(ctx, inputs, info["index"],
+                                       dict(zip(frames, scans, strict=True)), config.carry.stride)
+        lidar = carried_lidar(model.state_at, times, list(frames), scans, poses, config, support,
+                              counts=counts)
     return ChunkPart(chunk, model.state_at, support, lidar)
 
 
-def write_view_labels(path: Path, labels: dict[int, np.ndarray]) -> None:
-    """Frame position -> class per point, as an .npz of VIEW_LABEL_DTYPE arrays (key: position).
+@dataclass(frozen=True)
+class FrameArrays:
+    """A per-chunk unit's .npz of one integer array per frame (key: frame position): the stored
+    dtype and the words its errors use, so views and transients share one byte-stable writer
+    and one reader that names the store file."""
 
-    Written member by member with a fixed timestamp (np.savez stamps the time), so the same labels
-    give the same bytes and a recomputed views unit leaves its extract units valid.
+    dtype: type  # stored integer dtype (values must fit it)
+    what: str  # the arrays in errors, e.g. "view labels"
+    archive: str  # the file in errors, e.g. "view-label" ("not a view-label archive")
+    length: str  # what fixes an array's length, "{}" = that length: "its scan has {} points"
+
+
+VIEW_LABELS = FrameArrays(VIEW_LABEL_DTYPE, "view labels", "view-label", "its scan has {} points")
+TRANSIENT_COUNTS = FrameArrays(np.int16, "transient counts", "transient-count",
+                               "its sweep keeps {} returns")  # int16: what transient_counts gives
+
+
+def write_frame_arrays(path: Path, arrays: Mapping[int, np.ndarray], kind: FrameArrays) -> None:
+    """Frame position -> array, as an .npz of `kind.dtype` arrays (key: position).
+
+    Written member by member with a fixed timestamp (np.savez stamps the time), so the same arrays
+    give the same bytes and a recomputed per-chunk unit leaves its extract units valid.
     """
-    limit = np.iinfo(VIEW_LABEL_DTYPE)
+    limit = np.iinfo(kind.dtype)
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
-        for index in sorted(labels):
-            values = np.asarray(labels[index])
+        for index in sorted(arrays):
+            values = np.asarray(arrays[index])
             if values.size and (values.min() < limit.min or values.max() > limit.max):
-                raise ValueError(f"view labels of frame {index} do not fit {limit.dtype}")
+                raise ValueError(f"{kind.what} of frame {index} do not fit {limit.dtype}")
             info = zipfile.ZipInfo(f"{index}.npy", date_time=ZIP_EPOCH)
             info.compress_type = zipfile.ZIP_DEFLATED
             with archive.open(info, "w", force_zip64=True) as member:
-                np.lib.format.write_array(member, values.astype(VIEW_LABEL_DTYPE),
-                                          allow_pickle=False)
+                np.lib.format.write_array(member, values.astype(kind.dtype), allow_pickle=False)
+
+
+def read_frame_arrays(path: Path, where: str, kind: FrameArrays,
+                      lengths: Mapping[int, int]) -> dict[int, np.ndarray]:
+    """Frame -> its stored array (`kind.dtype`) for each frame of `lengths` (frame -> expected
+    length); a DataError naming the file `where` when the file is no archive, a frame is
+    missing or its length does not match, rather than a bare KeyError or ValueError later."""
+    try:
+        stored = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise DataError(where, f"not a {kind.archive} archive: {exc}") from exc
+    out = {}
+    with stored:
+        for frame, length in lengths.items():
+            if str(frame) not in stored.files:
+                raise DataError(where, f"no {kind.what} of frame {frame} "
+                                       f"({len(stored.files)} frames stored)")
+            values = stored[str(frame)]
+            if values.shape != (length,):
+                raise DataError(where, f"{kind.what} of frame {frame} have shape "
+                                       f"{values.shape}; {kind.length.format(length)}")
+            out[frame] = values
+    return out
+
+
+def write_view_labels(path: Path, labels: Mapping[int, np.ndarray]) -> None:
+    """Frame position -> class per point, as VIEW_LABEL_DTYPE arrays (`write_frame_arrays`)."""
+    write_frame_arrays(path, labels, VIEW_LABELS)
 
 
 def read_view_labels(path: Path, where: str, jobs: list) -> list:
     """The jobs with their stored view labels (int64, as `view_labels` returns them); a
     DataError naming the file `where` when a frame is missing or its points do not match."""
-    try:
-        stored = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise DataError(where, f"not a view-label archive: {exc}") from exc
-    with stored:
-        out = []
-        for job in jobs:
-            if str(job.index) not in stored.files:
-                raise DataError(where, f"no view labels of frame {job.index} "
-                                       f"({len(stored.files)} frames stored)")
-            values = stored[str(job.index)]
-            if values.shape != (len(job.points),):
-                raise DataError(where, f"view labels of frame {job.index} have shape "
-                                       f"{values.shape}; its scan has {len(job.points)} points")
-            out.append(dataclasses.replace(job, view_labels=values.astype(np.int64)))
-    return out
+    labels = read_frame_arrays(path, where, VIEW_LABELS, {job.index: len(job.points)
+                                                          for job in jobs})
+    return [dataclasses.replace(job, view_labels=labels[job.index].astype(np.int64))
+            for job in jobs]
 
 
 def views_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
@@ -229,6 +273,40 @@ def views_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     seen = sum(int(np.count_nonzero(v >= 0)) for v in labels.values())
     total = sum(v.size for v in labels.values())
     return {"frames": len(frames), "seen_fraction": seen / total if total else 0.0}
+
+
+def transients_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
+    """How many of the chunk's other sweeps saw through each of its kept returns (splatlabel.
+    extract.transient_counts), counted once per chunk: it needs no model, so it runs beside
+    training, and counting it in every extract task repeated the chunk's costliest pass."""
+    from splatlabel.data import open_sequence
+    from splatlabel.extract import transient_counts
+
+    seq = open_sequence(ctx.sequence_dir())
+    start, stop = ctx.params["start"], ctx.params["stop"]
+    frames = range(start, stop)
+    carry = extract_config(ctx).carry
+    # the scans and poses chunk_part gives carried_lidar, so the counts match its returns
+    counts = transient_counts(list(frames), [seq.scan(i) for i in frames], seq.poses[start:stop],
+                              carry)
+    rel = f"{unit_dir(ctx.seq, 'transients', ctx.unit)}/{TRANSIENTS_FILE}"
+    write_frame_arrays(ctx.output(rel), counts, TRANSIENT_COUNTS)
+    returns = sum(v.size for v in counts.values())
+    transient = sum(int(np.count_nonzero(v >= carry.free_space.transient_sweeps))
+                    for v in counts.values())
+    return {"frames": len(frames), "returns": returns,
+            "transient_fraction": transient / returns if returns else 0.0}
+
+
+def stored_transients(ctx: StageContext, inputs: dict, index: int,
+                      scans: Mapping[int, np.ndarray], stride: int) -> dict[int, np.ndarray]:
+    """The transient counts chunk `index`'s transients unit stored for the sweeps `scans`
+    (frame -> scan), checked against the returns each keeps (`scan[::stride]`) here, so a
+    mismatch names the store file instead of surfacing as carried_lidar's bare ValueError."""
+    manifest = inputs[f"transients/{index:03d}"]
+    rel = next(r for r in manifest.files if r.endswith(TRANSIENTS_FILE))
+    lengths = {frame: len(range(0, len(scan), stride)) for frame, scan in scans.items()}
+    return read_frame_arrays(ctx.fetch(rel), ctx.store.full(rel), TRANSIENT_COUNTS, lengths)
 
 
 def with_view_labels(ctx: StageContext, jobs: list, inputs: dict) -> list:
@@ -312,6 +390,8 @@ STAGES: dict[str, StageSpec] = {
     "views": StageSpec("views", views_stage, ("splatlabel.extract:view_labels",
                                               "splatlabel.semantics:get_source",
                                               "splatlabel.train.config:get_preset")),
+    "transients": StageSpec("transients", transients_stage,
+                            ("splatlabel.data", "splatlabel.extract:transient_counts")),
     "extract": StageSpec("extract", label_frames_stage, EXTRACT_REQUIRES),
     "stitch": StageSpec("stitch", label_frames_stage, EXTRACT_REQUIRES),
     "evaluate": StageSpec("evaluate", evaluate_stage, ("splatlabel.eval:evaluate_points",

@@ -31,7 +31,7 @@ class Manifest:
     """What a committed unit is: identity, what it depends on, what it wrote."""
 
     seq: str  # sequence name
-    stage: str  # stage name (split, precompute, train, views, extract, stitch, evaluate)
+    stage: str  # stage name (split, precompute, train, views, transients, extract, stitch, ...)
     unit: str  # unit name within the stage, e.g. "003" or "003-004" or "000120-000127"
     config_hash: str  # stage_config_hash of the settings it ran with
     inputs: dict[str, str]  # "<stage>/<unit>" of each input -> that manifest's digest

@@ -54,7 +54,7 @@ class StageUnavailable(SplatLabelError):
 class StageSpec:
     """One stage of the DAG."""
 
-    name: str  # stage name: split, precompute, train, views, extract, stitch, evaluate
+    name: str  # stage name: split, precompute, train, views, transients, extract, stitch, evaluate
     fn: Callable[..., dict[str, Any]]  # (ctx, inputs: dict[str, Manifest]) -> meta
     requires: tuple[str, ...] = ()  # "module" or "module:attr" the function needs
     uses_gpu: bool | Callable[[JobConfig], bool] = False  # asks for a GPU when the cluster has

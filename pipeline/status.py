@@ -12,7 +12,8 @@ from typing import TextIO
 from .manifest import read_error, read_manifest
 from .store import RUNNING_NAME, Store, sequence_layout, unit_dir
 
-STAGE_ORDER = ("split", "precompute", "train", "views", "extract", "stitch", "evaluate")  # as run
+STAGE_ORDER = ("split", "precompute", "train", "views", "transients", "extract", "stitch",
+               "evaluate")  # as planned per chunk, then labelling
 DONE, RUNNING, FAILED, PENDING = "done", "running", "failed", "pending"  # states status shows
 PLAN_FILE = "_plan.json"  # same name as pipeline.dag.PLAN_FILE (kept here: no Ray import)
 

@@ -136,3 +136,44 @@ def test_views_stage_runs_only_with_the_view_check_on_point_labels():
     assert views_enabled(job())
     assert not views_enabled(job(extract=ExtractConfig(view_check=False)))
     assert not views_enabled(job(extract=ExtractConfig(outputs=("occupancy",))))
+
+
+def test_transients_hash_follows_only_the_carry_count_settings(monkeypatch):
+    import splatlabel.extract as library
+
+    base = stage_config_hash(job(), "transients")
+    for other in (ExtractConfig(voxel_size=0.4), ExtractConfig(view_check=False),
+                  ExtractConfig(geometry_filter=False), ExtractConfig(frames_per_batch=3)):
+        assert stage_config_hash(job(extract=other), "transients") == base
+    tiny = job(training=TrainingConfig(preset="tiny"))  # no model is read: training is no input
+    assert stage_config_hash(tiny, "transients") == base
+    before = {stage: stage_config_hash(job(), stage) for stage in ("train", "views", "extract")}
+    carry = library.DEFAULT.carry
+    # still_tolerance decides what is carried, not how often a return was seen through
+    tolerant = dataclasses.replace(carry, still_tolerance=0.3)
+    monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT, carry=tolerant))
+    assert stage_config_hash(job(), "transients") == base
+    for changed in (dataclasses.replace(carry, stride=2),
+                    dataclasses.replace(carry, free_space=dataclasses.replace(
+                        carry.free_space, sweep_window=10))):
+        monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT,
+                                                                    carry=changed))
+        assert stage_config_hash(job(), "transients") != base
+        assert stage_config_hash(job(), "extract") != before["extract"]
+        assert stage_config_hash(job(), "train") == before["train"]
+        assert stage_config_hash(job(), "views") == before["views"]
+
+
+def test_transients_stage_runs_only_for_lidar_occupancy_carved_by_free_space(monkeypatch):
+    import splatlabel.extract as library
+    from pipeline.config import transients_enabled
+
+    assert transients_enabled(job())
+    assert transients_enabled(job(extract=ExtractConfig(outputs=("occupancy",))))
+    assert not transients_enabled(job(extract=ExtractConfig(outputs=("points",))))
+    assert not transients_enabled(job(extract=ExtractConfig(occupancy_geometry="gaussians")))
+    carry = library.DEFAULT.carry
+    off = dataclasses.replace(carry, free_space=dataclasses.replace(carry.free_space,
+                                                                    enabled=False))
+    monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT, carry=off))
+    assert not transients_enabled(job())

@@ -64,6 +64,12 @@ def fake_views(ctx, inputs):
     return {"frames": ctx.params["stop"] - ctx.params["start"]}
 
 
+def fake_transients(ctx, inputs):
+    rel = f"work/{ctx.seq}/transients/{ctx.unit}/transients.txt"
+    ctx.output(rel).write_text(digest_of(ctx, inputs))
+    return {"frames": ctx.params["stop"] - ctx.params["start"]}
+
+
 def fake_train(ctx, inputs):
     for iteration in range(3):
         ctx.report("train", iteration=iteration, loss=1.0 / (iteration + 1))
@@ -94,6 +100,7 @@ FAKE_STAGES = {
     "precompute": StageSpec("precompute", fake_precompute),
     "train": StageSpec("train", fake_train, uses_gpu=True, fresh_process=True),
     "views": StageSpec("views", fake_views),
+    "transients": StageSpec("transients", fake_transients),
     "stitch": StageSpec("stitch", fake_extract),
     "extract": StageSpec("extract", fake_extract),
     "evaluate": StageSpec("evaluate", fake_evaluate),
@@ -140,8 +147,8 @@ TWO_CHUNKS = {"chunks": [{"index": 0, "start": 0, "stop": 10},
 def test_plan_has_every_stage_and_frame_once(fake_sequence, tmp_path):
     plan = plan_chunk_units(TWO_CHUNKS, job(fake_sequence, tmp_path))
     keys = [u.key for u in plan]
-    assert keys[:6] == ["precompute/000", "train/000", "views/000",
-                        "precompute/001", "train/001", "views/001"]
+    assert keys[:8] == ["precompute/000", "train/000", "views/000", "transients/000",
+                        "precompute/001", "train/001", "views/001", "transients/001"]
     assert keys[-1] == "evaluate/all" and len(plan[-1].inputs) == 5
     frames = sorted(f for u in plan if u.stage in ("extract", "stitch")
                     for f in u.params["frames"])
@@ -150,12 +157,17 @@ def test_plan_has_every_stage_and_frame_once(fake_sequence, tmp_path):
     views = next(u for u in plan if u.key == "views/001")
     assert views.inputs == ("precompute/001",) and views.params == {"chunk": 1, "start": 8,
                                                                     "stop": 18}
-    # the model, and the chunk's view labels that cross-check its point confidence
+    # the free-space count: once per chunk, from its scans and poses only (beside training)
+    transients = next(u for u in plan if u.key == "transients/001")
+    assert transients.inputs == ("split/all",) and transients.params == views.params
+    # the model, the chunk's view labels that cross-check its point confidence and its counts
     assert (next(u for u in plan if u.key == "extract/000-b000").inputs
-            == ("train/000", "views/000"))
+            == ("train/000", "views/000", "transients/000"))
     stitch = next(u for u in plan if u.stage == "stitch")
     assert stitch.key == "stitch/000-001-b000" and stitch.params["frames"] == [8, 9]
-    assert stitch.inputs == ("train/000", "train/001", "views/000")  # the first chunk's views
+    # the first chunk's views; each chunk part's own returns, so the counts of both
+    assert stitch.inputs == ("train/000", "train/001", "views/000", "transients/000",
+                             "transients/001")
 
 
 @pytest.mark.parametrize("extract", [ExtractConfig(frames_per_batch=4, view_check=False),
@@ -164,10 +176,27 @@ def test_plan_without_the_view_check_has_no_views_units(fake_sequence, tmp_path,
     cfg = JobConfig(sequence=str(fake_sequence), store=str(tmp_path), extract=extract)
     plan = plan_chunk_units(TWO_CHUNKS, cfg)
     assert not [u for u in plan if u.stage == "views"]
-    assert [u.key for u in plan][:4] == ["precompute/000", "train/000", "precompute/001",
-                                         "train/001"]
-    assert next(u for u in plan if u.key == "extract/000-b000").inputs == ("train/000",)
-    assert next(u for u in plan if u.stage == "stitch").inputs == ("train/000", "train/001")
+    assert [u.key for u in plan][:6] == ["precompute/000", "train/000", "transients/000",
+                                         "precompute/001", "train/001", "transients/001"]
+    assert (next(u for u in plan if u.key == "extract/000-b000").inputs
+            == ("train/000", "transients/000"))
+    assert (next(u for u in plan if u.stage == "stitch").inputs
+            == ("train/000", "train/001", "transients/000", "transients/001"))
+
+
+@pytest.mark.parametrize("extract", [
+    ExtractConfig(frames_per_batch=4, occupancy_geometry="gaussians"),
+    ExtractConfig(frames_per_batch=4, outputs=("points",))])
+def test_plan_without_lidar_occupancy_has_no_transients_units(fake_sequence, tmp_path, extract):
+    cfg = JobConfig(sequence=str(fake_sequence), store=str(tmp_path), extract=extract)
+    plan = plan_chunk_units(TWO_CHUNKS, cfg)
+    assert not [u for u in plan if u.stage == "transients"]
+    assert [u.key for u in plan][:6] == ["precompute/000", "train/000", "views/000",
+                                         "precompute/001", "train/001", "views/001"]
+    assert (next(u for u in plan if u.key == "extract/000-b000").inputs
+            == ("train/000", "views/000"))
+    assert (next(u for u in plan if u.stage == "stitch").inputs
+            == ("train/000", "train/001", "views/000"))
 
 
 def test_train_task_options_name_gpu_and_fresh_process(fake_sequence, tmp_path):
@@ -183,6 +212,9 @@ def test_train_task_options_name_gpu_and_fresh_process(fake_sequence, tmp_path):
     views = remote_options(STAGES["views"], "00", "000", cfg, 2)
     assert views["name"] == "views/00/000" and views["num_cpus"] == 1
     assert "num_gpus" not in views and "max_calls" not in views
+    transients = remote_options(STAGES["transients"], "00", "000", cfg, 2)
+    assert transients["name"] == "transients/00/000" and transients["num_cpus"] == 1
+    assert "num_gpus" not in transients and "max_calls" not in transients
     sam3 = job(fake_sequence, tmp_path, semantics=SemanticsConfig("sam3", sam3_checkpoint="d"))
     assert remote_options(STAGES["precompute"], "00", "000", sam3, 2)["num_gpus"] == 1
 
@@ -312,8 +344,8 @@ def test_progress_actor_counts_units_and_training(ray_local, fake_sequence, tmp_
 def test_real_stage_table_names_every_stage():
     from pipeline.library import STAGES
 
-    assert set(STAGES) == {"split", "precompute", "train", "views", "stitch", "extract",
-                           "evaluate"}
+    assert set(STAGES) == {"split", "precompute", "train", "views", "transients", "stitch",
+                           "extract", "evaluate"}
     assert all(spec.requires for spec in STAGES.values())  # each names the library it calls
     assert STAGES["train"].uses_gpu and STAGES["train"].fresh_process
 
@@ -521,3 +553,118 @@ def test_stored_view_labels_fail_clearly_naming_the_file(tmp_path, monkeypatch):
     path.write_bytes(b"truncated")
     with pytest.raises(DataError, match="store/views.npz: not a view-label archive"):
         read_view_labels(path, "store/views.npz", [frame(4, 3)])
+
+
+def test_failed_transients_block_every_unit_of_their_chunk(fake_sequence, tmp_path,
+                                                           monkeypatch):
+    store = tmp_path / "transients"
+    monkeypatch.setenv(FAULTS_ENV, "transients:1")
+    broken = run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")
+    st = statuses(broken)
+    assert broken.failed_chunks() == ["transients/001"]
+    assert st["train/001"] == st["views/001"] == DONE  # the count needs neither
+    # each chunk part of a stitch carries its own chunk's returns: both boundaries wait
+    assert (st["extract/001-b000"] == st["stitch/000-001-b000"] == st["stitch/001-002-b000"]
+            == BLOCKED)
+    assert st["extract/000-b000"] == st["extract/002-b000"] == DONE
+    text = io.StringIO()
+    print_summary(broken, text)
+    assert "FAILED transients/001: InjectedFault" in text.getvalue()
+    monkeypatch.delenv(FAULTS_ENV)
+    resumed = run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")
+    ran = sorted(k for k, s in statuses(resumed).items() if s == DONE)
+    assert ran == ["evaluate/all", "extract/001-b000", "extract/001-b001", "stitch/000-001-b000",
+                   "stitch/001-002-b000", "transients/001"]
+    text = io.StringIO()
+    assert status_main(["--out", str(store)], out=text) == 0
+    assert "  transients" in text.getvalue()  # a row of its own in the status table
+
+
+def test_transients_unit_stores_the_counts_that_extract_passes_on(synthetic_urban, tmp_path,
+                                                                   monkeypatch):
+    """The real transients stage counts once per chunk; chunk_part hands carried_lidar exactly
+    what transient_counts gives the chunk, and a recomputed unit writes the same bytes."""
+    import splatlabel.extract as extract_lib
+    import splatlabel.model as model_lib
+    from pipeline.config import tiny_job
+    from pipeline.library import STAGES, chunk_part, extract_config
+    from pipeline.stages import StageContext, run_unit
+    from splatlabel.data import open_sequence
+    from splatlabel.extract import transient_counts
+
+    cfg = tiny_job(str(synthetic_urban), str(tmp_path / "store"))
+    store, chunk = Store(cfg.store), {"index": 0, "start": 0, "stop": 4}
+    args = {"config": cfg, "store": store, "seq": "00", "unit": "000", "params": chunk}
+    split = run_unit(STAGES["split"], dict(args, unit="all", params={}))
+    transients = run_unit(STAGES["transients"], dict(args, params={"chunk": 0, **chunk}), split)
+    assert transients.status == DONE, transients.error
+    assert transients.manifest.inputs == {"split/all": split.manifest.digest}
+    assert transients.manifest.config_hash == stage_config_hash(cfg, "transients")
+    assert transients.manifest.meta["frames"] == 4
+    seq = open_sequence(synthetic_urban)
+    ctx = StageContext(cfg, "00", "extract", "000-b000", {"chunks": [chunk]}, store, tmp_path)
+    config = extract_config(ctx)
+    expected = transient_counts([0, 1, 2, 3], [seq.scan(i) for i in range(4)], seq.poses[0:4],
+                                config.carry)
+    assert transients.manifest.meta["returns"] == sum(v.size for v in expected.values())
+    # chunk_part without a trained model: what it hands carried_lidar is the point here
+    gaussians = store.local_path("work/00/train/000/gaussians.parquet")
+    gaussians.parent.mkdir(parents=True)
+    gaussians.write_bytes(b"stand-in")
+    handed = {}
+    monkeypatch.setattr(model_lib, "load_parquet", lambda path: SimpleModel())
+    monkeypatch.setattr(extract_lib, "carried_lidar",
+                        lambda *a, counts=None: handed.update(counts) or None)
+    inputs = {"train/000": SimpleManifest(["work/00/train/000/gaussians.parquet"]),
+              "transients/000": transients.manifest}
+    chunk_part(ctx, seq, chunk, inputs, dataclasses.replace(config, geometry_filter=False))
+    assert sorted(handed) == [0, 1, 2, 3]
+    for frame, counts in expected.items():
+        assert handed[frame].dtype == np.int16 and np.array_equal(handed[frame], counts)
+    again = run_unit(STAGES["transients"], dict(args, params={"chunk": 0, **chunk},
+                                                config=dataclasses.replace(cfg, force=True)),
+                     split)
+    assert again.status == DONE and again.manifest.digest == transients.manifest.digest
+    # counts of another stride than extraction keeps: the error names the store file
+    from pipeline.library import TRANSIENT_COUNTS, write_frame_arrays
+    from splatlabel.errors import DataError
+
+    (rel,) = [r for r in transients.manifest.files if r.endswith("transients.npz")]
+    write_frame_arrays(store.local_path(rel), {f: v[::2] for f, v in expected.items()},
+                       TRANSIENT_COUNTS)
+    with pytest.raises(DataError, match=r"transients/000/transients.npz: transient counts of "
+                                        r"frame 0 have shape"):
+        chunk_part(ctx, seq, chunk, inputs, dataclasses.replace(config, geometry_filter=False))
+
+
+class SimpleModel:
+    """A stand-in for a loaded model: chunk_part only passes its state_at on."""
+
+    def state_at(self, t: float):
+        raise AssertionError("not called: carried_lidar is replaced")
+
+
+@dataclasses.dataclass
+class SimpleManifest:
+    files: list[str]
+
+
+def test_stored_transient_counts_fail_clearly_naming_the_file(tmp_path):
+    from pipeline.library import TRANSIENT_COUNTS, read_frame_arrays, write_frame_arrays
+    from splatlabel.errors import DataError
+
+    path = tmp_path / "transients.npz"
+    write_frame_arrays(path, {4: np.array([0, 3, 2], np.int16), 5: np.array([1, 1])},
+                       TRANSIENT_COUNTS)
+    read = read_frame_arrays(path, "store/t.npz", TRANSIENT_COUNTS, {4: 3, 5: 2})
+    assert read[4].dtype == np.int16 and read[4].tolist() == [0, 3, 2]
+    with pytest.raises(DataError, match=r"store/t.npz: no transient counts of frame 6"):
+        read_frame_arrays(path, "store/t.npz", TRANSIENT_COUNTS, {6: 3})
+    with pytest.raises(DataError, match=r"store/t.npz: transient counts of frame 5 have shape "
+                                        r"\(2,\); its sweep keeps 3 returns"):
+        read_frame_arrays(path, "store/t.npz", TRANSIENT_COUNTS, {4: 3, 5: 3})
+    with pytest.raises(ValueError, match="transient counts of frame 7 do not fit int16"):
+        write_frame_arrays(path, {7: np.array([40000])}, TRANSIENT_COUNTS)
+    path.write_bytes(b"truncated")
+    with pytest.raises(DataError, match="store/t.npz: not a transient-count archive"):
+        read_frame_arrays(path, "store/t.npz", TRANSIENT_COUNTS, {4: 3})

@@ -170,33 +170,28 @@ def test_plan_has_every_stage_and_frame_once(fake_sequence, tmp_path):
                              "transients/001")
 
 
-@pytest.mark.parametrize("extract", [ExtractConfig(frames_per_batch=4, view_check=False),
-                                     ExtractConfig(frames_per_batch=4, outputs=("occupancy",))])
-def test_plan_without_the_view_check_has_no_views_units(fake_sequence, tmp_path, extract):
-    cfg = JobConfig(sequence=str(fake_sequence), store=str(tmp_path), extract=extract)
-    plan = plan_chunk_units(TWO_CHUNKS, cfg)
-    assert not [u for u in plan if u.stage == "views"]
-    assert [u.key for u in plan][:6] == ["precompute/000", "train/000", "transients/000",
-                                         "precompute/001", "train/001", "transients/001"]
-    assert (next(u for u in plan if u.key == "extract/000-b000").inputs
-            == ("train/000", "transients/000"))
-    assert (next(u for u in plan if u.stage == "stitch").inputs
-            == ("train/000", "train/001", "transients/000", "transients/001"))
+NO_VIEWS = ("views", "transients", ("train/000", "transients/000"),
+            ("train/000", "train/001", "transients/000", "transients/001"))
+NO_TRANSIENTS = ("transients", "views", ("train/000", "views/000"),
+                 ("train/000", "train/001", "views/000"))
 
 
-@pytest.mark.parametrize("extract", [
-    ExtractConfig(frames_per_batch=4, occupancy_geometry="gaussians"),
-    ExtractConfig(frames_per_batch=4, outputs=("points",))])
-def test_plan_without_lidar_occupancy_has_no_transients_units(fake_sequence, tmp_path, extract):
+@pytest.mark.parametrize("extract, expected", [
+    (ExtractConfig(frames_per_batch=4, view_check=False), NO_VIEWS),
+    (ExtractConfig(frames_per_batch=4, outputs=("occupancy",)), NO_VIEWS),
+    (ExtractConfig(frames_per_batch=4, occupancy_geometry="gaussians"), NO_TRANSIENTS),
+    (ExtractConfig(frames_per_batch=4, outputs=("points",)), NO_TRANSIENTS)])
+def test_plan_leaves_out_the_per_chunk_units_nothing_reads(fake_sequence, tmp_path, extract,
+                                                           expected):
+    # no view check / no point labels: no views units; no LiDAR occupancy: no transients units
+    absent, kept, extract_inputs, stitch_inputs = expected
     cfg = JobConfig(sequence=str(fake_sequence), store=str(tmp_path), extract=extract)
     plan = plan_chunk_units(TWO_CHUNKS, cfg)
-    assert not [u for u in plan if u.stage == "transients"]
-    assert [u.key for u in plan][:6] == ["precompute/000", "train/000", "views/000",
-                                         "precompute/001", "train/001", "views/001"]
-    assert (next(u for u in plan if u.key == "extract/000-b000").inputs
-            == ("train/000", "views/000"))
-    assert (next(u for u in plan if u.stage == "stitch").inputs
-            == ("train/000", "train/001", "views/000"))
+    assert not [u for u in plan if u.stage == absent]
+    assert [u.key for u in plan][:6] == [f"{stage}/{chunk}" for chunk in ("000", "001")
+                                         for stage in ("precompute", "train", kept)]
+    assert next(u for u in plan if u.key == "extract/000-b000").inputs == extract_inputs
+    assert next(u for u in plan if u.stage == "stitch").inputs == stitch_inputs
 
 
 def test_train_task_options_name_gpu_and_fresh_process(fake_sequence, tmp_path):

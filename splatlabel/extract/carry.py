@@ -119,14 +119,16 @@ def sweep_returns(scans: Sequence[np.ndarray], poses: Sequence[np.ndarray],
 
 
 def transient_counts(frames: Sequence[int], scans: Sequence[np.ndarray],
-                     poses: Sequence[np.ndarray], cfg: CarryConfig) -> dict[int, np.ndarray]:
+                     poses: Sequence[np.ndarray], cfg: CarryConfig,
+                     returns: Sequence[np.ndarray] | None = None) -> dict[int, np.ndarray]:
     """Frame index -> int16 [N_j // stride (rounded up)]: for each of its sweep's kept returns,
     how many other sweeps within `free_space.sweep_window` frames saw through it (`seen_through`).
 
     It needs no model, so the pipeline computes it once per chunk, beside training, instead of
-    in every extract task (its cost grows with sweeps x returns).
+    in every extract task (its cost grows with sweeps x returns). returns: the sweeps'
+    `sweep_returns`, when the caller already has them.
     """
-    world = sweep_returns(scans, poses, cfg.stride)
+    world = sweep_returns(scans, poses, cfg.stride) if returns is None else list(returns)
     if not world:
         return {}
     frame = np.concatenate([np.full(len(w), f, dtype=np.int32)
@@ -151,11 +153,11 @@ def carried_lidar(state_at: StateAt, times: Sequence[float], frames: Sequence[in
     counts: `transient_counts` of these sweeps, when already computed (else computed here).
     """
     cfg = config.carry
+    returns = sweep_returns(scans, poses, cfg.stride)
     if cfg.free_space.enabled and counts is None:
-        counts = transient_counts(frames, scans, poses, cfg)
+        counts = transient_counts(frames, scans, poses, cfg, returns)
     parts: dict[str, list[np.ndarray]] = {"points": [], "frame": [], "owner": [], "means": [],
                                           "count": []}
-    returns = sweep_returns(scans, poses, cfg.stride)
     for t, frame, world in zip(times, frames, returns, strict=True):
         state = state_at(float(t))
         owner = owners(state, world, config, support, config.points.workers)

@@ -461,26 +461,32 @@ def test_deleted_output_file_reruns_only_its_unit(fake_sequence, tmp_path):
     assert len(outputs(store)) == FRAMES
 
 
-def test_failed_views_block_only_the_units_that_read_them(fake_sequence, tmp_path, monkeypatch):
-    store = tmp_path / "views"
-    monkeypatch.setenv(FAULTS_ENV, "views:1")
+def fail_then_resume(fake_sequence, store, monkeypatch, stage: str):
+    """Run the fake job with `stage`:1 failing (its summary names the fault), then resume it.
+    Returns (the failed run's statuses, the units the resume ran, the status table's text)."""
+    monkeypatch.setenv(FAULTS_ENV, f"{stage}:1")
     broken = run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")
-    st = statuses(broken)
-    assert broken.failed_chunks() == ["views/001"] and st["train/001"] == DONE
-    assert st["extract/001-b000"] == st["stitch/001-002-b000"] == BLOCKED
-    # a stitch reads the views of its first chunk only
-    assert st["stitch/000-001-b000"] == st["extract/002-b000"] == DONE
-    text = io.StringIO()
-    print_summary(broken, text)
-    assert "FAILED views/001: InjectedFault" in text.getvalue()
+    assert broken.failed_chunks() == [f"{stage}/001"]
+    summary = io.StringIO()
+    print_summary(broken, summary)
+    assert f"FAILED {stage}/001: InjectedFault" in summary.getvalue()
     monkeypatch.delenv(FAULTS_ENV)
     resumed = run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")
     ran = sorted(k for k, s in statuses(resumed).items() if s == DONE)
+    table = io.StringIO()
+    assert status_main(["--out", str(store)], out=table) == 0
+    return statuses(broken), ran, table.getvalue()
+
+
+def test_failed_views_block_only_the_units_that_read_them(fake_sequence, tmp_path, monkeypatch):
+    st, ran, table = fail_then_resume(fake_sequence, tmp_path / "views", monkeypatch, "views")
+    assert st["train/001"] == DONE
+    assert st["extract/001-b000"] == st["stitch/001-002-b000"] == BLOCKED
+    # a stitch reads the views of its first chunk only
+    assert st["stitch/000-001-b000"] == st["extract/002-b000"] == DONE
     assert ran == ["evaluate/all", "extract/001-b000", "extract/001-b001", "stitch/001-002-b000",
                    "views/001"]
-    text = io.StringIO()
-    assert status_main(["--out", str(store)], out=text) == 0
-    assert "  views" in text.getvalue()  # a row of its own in the status table
+    assert "  views" in table  # a row of its own in the status table
 
 
 def test_views_unit_stores_the_chunk_vote_that_extract_reads(synthetic_urban, tmp_path):
@@ -552,27 +558,16 @@ def test_stored_view_labels_fail_clearly_naming_the_file(tmp_path, monkeypatch):
 
 def test_failed_transients_block_every_unit_of_their_chunk(fake_sequence, tmp_path,
                                                            monkeypatch):
-    store = tmp_path / "transients"
-    monkeypatch.setenv(FAULTS_ENV, "transients:1")
-    broken = run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")
-    st = statuses(broken)
-    assert broken.failed_chunks() == ["transients/001"]
+    st, ran, table = fail_then_resume(fake_sequence, tmp_path / "transients", monkeypatch,
+                                      "transients")
     assert st["train/001"] == st["views/001"] == DONE  # the count needs neither
     # each chunk part of a stitch carries its own chunk's returns: both boundaries wait
     assert (st["extract/001-b000"] == st["stitch/000-001-b000"] == st["stitch/001-002-b000"]
             == BLOCKED)
     assert st["extract/000-b000"] == st["extract/002-b000"] == DONE
-    text = io.StringIO()
-    print_summary(broken, text)
-    assert "FAILED transients/001: InjectedFault" in text.getvalue()
-    monkeypatch.delenv(FAULTS_ENV)
-    resumed = run_job(job(fake_sequence, store), FAKE_STAGES, executor="inline")
-    ran = sorted(k for k, s in statuses(resumed).items() if s == DONE)
     assert ran == ["evaluate/all", "extract/001-b000", "extract/001-b001", "stitch/000-001-b000",
                    "stitch/001-002-b000", "transients/001"]
-    text = io.StringIO()
-    assert status_main(["--out", str(store)], out=text) == 0
-    assert "  transients" in text.getvalue()  # a row of its own in the status table
+    assert "  transients" in table  # a row of its own in the status table
 
 
 def test_transients_unit_stores_the_counts_that_extract_passes_on(synthetic_urban, tmp_path,

@@ -26,7 +26,6 @@ from .config import (
     library_train_config,
     stable_hash,
     stage_config_hash,
-    transients_enabled,
     views_enabled,
 )
 from .stages import CACHE_ENV, StageContext, StageSpec
@@ -175,7 +174,7 @@ def chunk_part(ctx: StageContext, seq, info: dict[str, int], inputs: dict, confi
     if "occupancy" in ctx.config.extract.outputs and config.occupancy.geometry == "lidar":
         times = [chunk.normalised_time(i) for i in frames]
         counts = None  # without free-space carving carried_lidar counts nothing
-        if transients_enabled(ctx.config):
+        if config.carry.free_space.enabled:  # with the branch's test: transients_enabled
             counts = stored_transients(ctx, inputs, info["index"],
                                        dict(zip(frames, scans, strict=True)), config.carry.stride)
         lidar = carried_lidar(model.state_at, times, list(frames), scans, poses, config, support,

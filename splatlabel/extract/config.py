@@ -68,7 +68,7 @@ class CarryConfig:
     carry_moving: bool = False  # returns of moved owners travel with them (False: dropped)
     stride: int = 1  # every stride-th return of each sweep is kept (memory of long chunks)
     free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)  # carving by the
-    # frame's own rays: what a moving actor left where the sensor now sees through is no trail
+    # sweeps' rays: what a moving actor left where the sensors saw through later is no trail
 
 
 OCCUPANCY_GEOMETRIES = ("lidar", "gaussians")

@@ -4,17 +4,21 @@ The chunk's accumulated LiDAR leaves a trail of a moving actor: one copy of it p
 as static Gaussians on every voxel of that trail, the optimiser only needs to shorten lifespans,
 and nothing moves. Here the trail is found and replaced by Gaussians that move:
 
-1. ``transient_points``: among points clear of the ground (``above_ground``), one is a candidate
-   when no point of a frame at least ``far_frames`` away lies in its (dilated) voxel, and dynamic
-   when other sweeps also saw through its place (``seen_free_counts``: a ray of that sweep with
-   about the same direction returns farther);
+1. ``dynamic_points``: a point clear of the ground (``above_ground``) is dynamic when at least
+   ``min_free_frames`` other sweeps within ``free_space.sweep_window`` frames saw through its
+   place (their range image's nearest return lies well beyond it, ``splatlabel.extract.carry``).
+   A static surface is rarely seen through; the place a moving actor left, by nearly every later
+   sweep, however slowly it moves and however long it is. (An earlier test, no point of a frame
+   ``far_frames`` away in the point's dilated 0.4 m voxel, missed most of a 4.5 m car moving
+   under 0.75 m/frame and every walker: on the crowded benchmark scene it caught 2 % of the
+   moving cars' points and none of the walkers'; this one 86 % and 73 %.)
 2. ``frame_clusters``: dynamic points are clustered per frame (touching occupied cells);
 3. ``link_tracks`` links clusters of consecutive frames by nearest centroid within a max speed,
    ``fit_path`` fits each track's centroid path (least squares, polynomial in t − τ) and
    ``refine_velocity`` aligns consecutive frames' points to correct its horizontal velocity;
 4. ``track_gaussians``: the track's points of every frame, moved back to a reference frame along
    the fitted path, give the actor's Gaussians at that frame (mask open, τ = its time, lifespan
-   covering the track, trajectory = fitted path, see ``path_to_coeffs``); candidates along the
+   covering the track, trajectory = fitted path, see ``path_to_coeffs``); dynamic points along the
    predicted path (``absorb_trail``) also leave the static init.
 
 Shapes: points are world metres float [P, 3], frame indices int [P], times normalised in [0, 1].
@@ -23,7 +27,7 @@ Shapes: points are world metres float [P, 3], frame indices int [P], times norma
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -31,6 +35,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from splatlabel.data.grid import pack_voxel_keys
+from splatlabel.extract.carry import free_space, seen_through
+from splatlabel.extract.config import FreeSpaceConfig
 
 # 27 voxel offsets of a 3x3x3 neighbourhood.
 _NEIGHBOURHOOD = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
@@ -43,12 +49,10 @@ class MotionInitConfig:
     """Switch and thresholds of the motion-aware initialisation (``splatlabel.train.motion``)."""
 
     enabled: bool = False  # find moving LiDAR clusters and start them as moving Gaussians
-    voxel_size: float = 0.4  # m, occupancy voxels of the transient test (3x3x3-dilated)
-    far_frames: int = 6  # frames apart that would overlap a static point's voxel, not a mover's
-    free_angle: float = 0.01  # rad, a sweep's ray this close in direction tests a place
-    free_radius: float = 0.1  # m, ... and passing this close to it (grazing rays do not count)
-    free_margin: float = 0.5  # m, that ray must return at least this far beyond the place
-    min_free_frames: int = 2  # sweeps that must see through a candidate for it to be dynamic
+    free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)  # range images whose
+    # rays test whether a place was empty at another sweep's time (its enabled flag is unused)
+    min_free_frames: int = 3  # other sweeps that must see through a point for it to be dynamic
+    # (2 let 2.6x as many static points through on the crowded scene, with the same recall)
     ground_cell: float = 1.0  # m, cells of the ground height map (lowest point, 3x3-dilated)
     ground_clearance: float = 0.3  # m, points this close above the ground are never dynamic
     cluster_radius: float = 1.0  # m, dynamic points this close join one cluster
@@ -56,14 +60,16 @@ class MotionInitConfig:
     max_speed: float = 4.0  # m per frame, largest centroid step linked into a track
     max_skip: int = 1  # frames a track may miss between two of its clusters
     min_track_frames: int = 4  # shorter tracks are ignored
-    min_speed: float = 0.2  # m per frame, slower tracks are left static
+    min_speed: float = 0.05  # m per frame, slower tracks are left static (walkers: 0.08-0.17)
     refine_step: float = 0.1  # first step of the velocity refinement, share of the speed
     refine_tolerance: float = 0.002  # m per frame, the refinement stops below this step
     refine_cap: float = 0.2  # m, point distances are capped here (parts seen in one frame only)
     refine_max_points: int = 20_000  # points of a track the refinement aligns (evenly strided)
     fit_degree: int = 1  # polynomial degree of the fitted path (≤ the model's poly_degree)
     planar: bool = True  # fit horizontal motion only (a partial view's centroid drifts in z)
-    absorb_radius: float = 0.5  # m, candidates this close to the moved track cloud join it
+    absorb_radius: float = 0.5  # m, dynamic points this close to the moved track cloud join it
+    absorb_frames: int = 6  # frames beyond a track's span whose points it may absorb (the
+    # fitted path is not extrapolated far)
     mask_logit: float = 3.0  # initial mask logit of track Gaussians (M ≈ 0.95, open)
     lifespan_margin: float = 1.0  # frames added on each side of the track's window
 
@@ -92,52 +98,24 @@ def above_ground(points: np.ndarray, config: MotionInitConfig) -> np.ndarray:
     return points[:, 2] - ground >= config.ground_clearance
 
 
-def transient_points(points: np.ndarray, frame: np.ndarray, config: MotionInitConfig
-                     ) -> np.ndarray:
-    """bool [P]: no point of a frame ≥ ``far_frames`` away in the point's 3x3x3 voxel block.
-
-    points [P, 3], frame int [P]. Per voxel the min/max frame is kept, then maxed over the block.
-    """
-    cells = np.floor(points / config.voxel_size).astype(np.int64)
-    unique, inverse = np.unique(pack_voxel_keys(cells), return_inverse=True)
-    lo = np.full(len(unique), np.iinfo(np.int64).max)
-    hi = np.full(len(unique), np.iinfo(np.int64).min)
-    np.minimum.at(lo, inverse, frame)
-    np.maximum.at(hi, inverse, frame)
-    first, last = frame.copy(), frame.copy()
-    for hit, at in neighbour_cells(unique, cells, _NEIGHBOURHOOD):
-        first[hit] = np.minimum(first[hit], lo[at[hit]])
-        last[hit] = np.maximum(last[hit], hi[at[hit]])
-    return (frame - first < config.far_frames) & (last - frame < config.far_frames)
-
-
 def frame_step(times: np.ndarray) -> float:
     """Median normalised time between consecutive frames of times [F] (1 for a single frame)."""
     return float(np.median(np.diff(times))) if len(times) > 1 else 1.0
 
 
-def seen_free_counts(points: np.ndarray, sweeps: list[np.ndarray], poses: np.ndarray,
-                     config: MotionInitConfig) -> np.ndarray:
-    """int [Q]: sweeps whose ray through each world point [Q, 3] returns ≥ free_margin beyond it
-    (the ray's direction within ``free_angle`` and its offset at the point within free_radius).
+def dynamic_points(points: np.ndarray, frame: np.ndarray, sweeps: list[np.ndarray],
+                   poses: np.ndarray, config: MotionInitConfig) -> np.ndarray:
+    """int [D]: indices of the world points [P, 3] (frame int [P]) above the ground that at least
+    ``min_free_frames`` other sweeps within ``free_space.sweep_window`` frames saw through.
 
     sweeps: F arrays [P_f, 3] in LiDAR coordinates; poses [F, 4, 4] LiDAR -> world.
     """
-    counts = np.zeros(len(points), dtype=np.int64)
-    chord = 2.0 * math.sin(config.free_angle / 2.0)
-    for sweep, pose in zip(sweeps, poses, strict=True):
-        ranges = np.linalg.norm(sweep, axis=1)
-        ok = ranges > 0
-        if not ok.any() or not len(points):
-            continue
-        local = (points - pose[:3, 3]) @ pose[:3, :3]
-        dist = np.linalg.norm(local, axis=1)
-        gap, nearest = cKDTree(sweep[ok] / ranges[ok, None]).query(
-            local / np.maximum(dist, 1e-9)[:, None], distance_upper_bound=chord)
-        hit = np.isfinite(gap)
-        hit[hit] = gap[hit] * dist[hit] <= config.free_radius
-        counts[hit] += ranges[ok][nearest[hit]] > dist[hit] + config.free_margin
-    return counts
+    elevated = np.flatnonzero(above_ground(points, config))  # the ground under movers is hidden
+    free = replace(config.free_space, enabled=True)
+    ranges = ((f, free_space(scan, pose, free))
+              for f, (scan, pose) in enumerate(zip(sweeps, poses, strict=True)))
+    count = seen_through(points[elevated], frame[elevated], ranges, free.sweep_window)
+    return elevated[count >= config.min_free_frames]
 
 
 def frame_clusters(points: np.ndarray, frame: np.ndarray, config: MotionInitConfig
@@ -349,14 +327,14 @@ def to_reference(points: np.ndarray, frame: np.ndarray, track: Track, times: np.
 def absorb_trail(cloud: np.ndarray, track: Track, points: np.ndarray, frame: np.ndarray,
                  times: np.ndarray, config: MotionInitConfig) -> np.ndarray:
     """bool [Q]: candidate points [Q, 3] (frames int [Q]) within ``absorb_radius`` of the track's
-    reference cloud [V, 3] moved along its path to their frame (frames within ``far_frames`` of
-    the track's span only, so that the fitted path is not extrapolated far)."""
+    reference cloud [V, 3] moved along its path to their frame (frames within ``absorb_frames``
+    of the track's span only, so that the fitted path is not extrapolated far)."""
     hit = np.zeros(len(points), dtype=bool)
     if not len(cloud) or not len(points):
         return hit
     tree = cKDTree(cloud)
-    near = (frame >= track.frames.min() - config.far_frames) & \
-        (frame <= track.frames.max() + config.far_frames)
+    near = (frame >= track.frames.min() - config.absorb_frames) & \
+        (frame <= track.frames.max() + config.absorb_frames)
     back = to_reference(points[near], frame[near], track, times)
     dist, _ = tree.query(back, distance_upper_bound=config.absorb_radius)
     hit[np.flatnonzero(near)[np.isfinite(dist)]] = True
@@ -371,10 +349,7 @@ def find_moving(points: np.ndarray, frame: np.ndarray, sweeps: list[np.ndarray],
 
     sweeps: F arrays [P_f, 3] LiDAR coordinates, poses [F, 4, 4] LiDAR -> world, times [F].
     """
-    elevated = np.flatnonzero(above_ground(points, config))  # the ground would fill blocks
-    candidates = elevated[transient_points(points[elevated], frame[elevated], config)]
-    free = seen_free_counts(points[candidates], sweeps, poses, config)
-    dynamic = candidates[free >= config.min_free_frames]
+    dynamic = dynamic_points(points, frame, sweeps, poses, config)
     labels = frame_clusters(points[dynamic], frame[dynamic], config)
     tracks, point_track = fit_tracks(points[dynamic], frame[dynamic], labels, times, config)
     taken = np.zeros(len(points), dtype=bool)
@@ -389,9 +364,8 @@ def find_moving(points: np.ndarray, frame: np.ndarray, sweeps: list[np.ndarray],
         if len(own) < config.min_cluster_points * config.min_track_frames:
             continue
         cloud = to_reference(points[own], frame[own], track, times)
-        free_candidates = candidates[~taken[candidates]]
-        extra = free_candidates[absorb_trail(cloud, track, points[free_candidates],
-                                             frame[free_candidates], times, config)]
+        free = dynamic[~taken[dynamic]]  # e.g. fragments too small to cluster
+        extra = free[absorb_trail(cloud, track, points[free], frame[free], times, config)]
         own = np.union1d(own, extra)
         taken[own] = True
         members.append(own)

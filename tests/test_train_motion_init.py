@@ -2,10 +2,14 @@
 
 A static LiDAR 1.7 m above a ground plane, with a wall behind, scans 16 frames (0.1 s apart) while
 a 4 x 2 x 1.5 m box drives past at 10 m/s along x: the detector must find the box's points (and
-not the plane's or wall's), fit its velocity, and initialise Gaussians that follow the box.
+not the plane's or wall's), fit its velocity, and initialise Gaussians that follow the box. A
+second scene holds what a voxel test of "empty at distant frames" misses: a car longer than it
+moves in many frames, and a walker.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -40,6 +44,23 @@ def box_centre(f: int) -> np.ndarray:
     return np.array([-7.5, 6.0, BOX_SIZE[2] / 2]) + SPEED * FRAME_DT_S * f
 
 
+@dataclass(frozen=True)
+class Mover:
+    """A box moving at constant velocity in front of the sensor."""
+
+    start: np.ndarray  # [3] centre at frame 0 (m)
+    velocity: np.ndarray  # [3] m/s
+    size: np.ndarray  # [3] extent (m)
+
+    def centre(self, f: int) -> np.ndarray:
+        return self.start + self.velocity * FRAME_DT_S * f
+
+
+CAR = Mover(np.array([-7.5, 6.0, BOX_SIZE[2] / 2]), SPEED, BOX_SIZE)
+SLOW_CAR = Mover(np.array([-4.0, 7.0, 0.75]), np.array([4.0, 0.0, 0.0]), np.array([4.5, 1.8, 1.5]))
+WALKER = Mover(np.array([2.0, -5.0, 0.85]), np.array([0.0, -1.0, 0.0]), np.array([0.5, 0.5, 1.7]))
+
+
 def ray_directions() -> np.ndarray:
     """Unit directions [R, 3] of a 0.5° x 0.5° scan grid, elevation −30°..+10°."""
     az, el = np.meshgrid(np.radians(np.arange(0, 360, 0.5)), np.radians(np.arange(-30, 10, 0.5)))
@@ -56,33 +77,42 @@ def box_hit(origin: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray
     return np.where((near <= far) & (near > 0), near, np.inf)
 
 
-def sweep(f: int) -> np.ndarray:
+def sweep(f: int, movers: tuple[Mover, ...] = (CAR,)) -> np.ndarray:
     """Points [P, 3] in LiDAR coordinates (sensor at (0, 0, 1.7)) of frame f."""
     dirs = ray_directions()
     origin = np.array([0.0, 0.0, SENSOR_HEIGHT])
     with np.errstate(divide="ignore"):
         ground = np.where(dirs[:, 2] < 0, -SENSOR_HEIGHT / dirs[:, 2], np.inf)
         wall = np.where(dirs[:, 1] > 0, WALL_Y / dirs[:, 1], np.inf)
-    half = BOX_SIZE / 2
-    box = box_hit(origin, dirs, box_centre(f) - half, box_centre(f) + half)
-    rng = np.minimum(np.minimum(ground, wall), box)
+    rng = np.minimum(ground, wall)
+    for mover in movers:
+        half = mover.size / 2
+        rng = np.minimum(rng, box_hit(origin, dirs, mover.centre(f) - half, mover.centre(f) + half))
     keep = rng < MAX_RANGE
     return (dirs[keep] * rng[keep, None]).astype(np.float32)
+
+
+def make_scene(movers: tuple[Mover, ...]):
+    """(world points [P, 3], frame [P], mover index int [P] (−1 = static), sweeps, poses [F, 4, 4],
+    times [F]) of the sensor scanning the movers for FRAMES frames."""
+    pose = np.eye(4)
+    pose[2, 3] = SENSOR_HEIGHT
+    poses = np.repeat(pose[None], FRAMES, axis=0)
+    sweeps = [sweep(f, movers) for f in range(FRAMES)]
+    points = np.concatenate([s + poses[0, :3, 3].astype(np.float32) for s in sweeps])
+    frame = np.concatenate([np.full(len(s), f) for f, s in enumerate(sweeps)])
+    owner = np.full(len(points), -1)
+    for k, mover in enumerate(movers):
+        centres = np.stack([mover.centre(f) for f in range(FRAMES)])[frame]
+        owner[(np.abs(points - centres) <= mover.size / 2 + 1e-3).all(axis=1)] = k
+    return points, frame, owner, sweeps, poses, np.linspace(0.0, 1.0, FRAMES)
 
 
 @pytest.fixture(scope="module")
 def scene():
     """(world points [P, 3], frame [P], in-box bool [P], sweeps, poses [F, 4, 4], times [F])."""
-    pose = np.eye(4)
-    pose[2, 3] = SENSOR_HEIGHT
-    poses = np.repeat(pose[None], FRAMES, axis=0)
-    sweeps = [sweep(f) for f in range(FRAMES)]
-    points = np.concatenate([s + poses[0, :3, 3].astype(np.float32) for s in sweeps])
-    frame = np.concatenate([np.full(len(s), f) for f, s in enumerate(sweeps)])
-    centres = np.stack([box_centre(f) for f in range(FRAMES)])[frame]
-    in_box = (np.abs(points - centres) <= BOX_SIZE / 2 + 1e-3).all(axis=1)
-    times = np.linspace(0.0, 1.0, FRAMES)
-    return points, frame, in_box, sweeps, poses, times
+    points, frame, owner, sweeps, poses, times = make_scene((CAR,))
+    return points, frame, owner == 0, sweeps, poses, times
 
 
 def test_detector_finds_the_box_and_fits_its_velocity(scene):
@@ -149,3 +179,21 @@ def test_clusters_and_links_are_per_frame_and_speed_bounded():
     centroids = np.array([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0], [10.0, 0, 0]])
     track = link_tracks(centroids, np.array([0, 1, 2, 3]), config)
     assert track[0] == track[1] == track[2] != track[3]  # a jump of 8 m/frame starts a new track
+
+
+def test_detector_finds_a_long_slow_car_and_a_walker():
+    # The car moves 0.4 m a frame, under a tenth of its length; the walker 0.1 m: both overlap
+    # their own earlier places for many frames, but later sweeps see through those places.
+    movers = (SLOW_CAR, WALKER)
+    points, frame, owner, sweeps, poses, times = make_scene(movers)
+    tracks, members = find_moving(points, frame, sweeps, poses, times, CONFIG)
+    assert len(tracks) == 2
+    duration_s = FRAME_DT_S * (FRAMES - 1)
+    for index, mover in enumerate(movers):
+        k = int(np.argmin([np.abs(t.path[0] / duration_s - mover.velocity).max() for t in tracks]))
+        # partial views bias the centroids: measured 0.15 m/s off (car) and 0.14 (walker)
+        assert np.abs(tracks[k].path[0] / duration_s - mover.velocity).max() < 0.2
+        found = members[k]
+        assert (owner[found] == index).mean() > 0.99  # its own points only
+        clear = (owner == index) & (points[:, 2] >= CONFIG.ground_clearance)
+        assert np.isin(np.flatnonzero(clear), found).mean() > 0.75  # measured: 1.0 and 0.82

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from splatlabel.data.kitti import open_sequence
 from splatlabel.model import temporal
 from splatlabel.model.params import ModelConfig
 from splatlabel.train.config import InitConfig
@@ -197,3 +198,22 @@ def test_detector_finds_a_long_slow_car_and_a_walker():
         assert (owner[found] == index).mean() > 0.99  # its own points only
         clear = (owner == index) & (points[:, 2] >= CONFIG.ground_clearance)
         assert np.isin(np.flatnonzero(clear), found).mean() > 0.75  # measured: 1.0 and 0.82
+
+
+def test_real_sweeps_give_tracks_on_moving_points_only(kitti_mini):
+    # On the real sample only one actor moves (a motorcyclist, raw label 255). The edges of a few
+    # static objects are seen through as the car drives by; their clusters' centroids drift, but
+    # aligned they stand still, and are dropped (before that check: 2 more tracks, 13 % precision).
+    seq = open_sequence(kitti_mini)
+    stride = 2
+    sweeps = [np.ascontiguousarray(seq.scan(i)[::stride, :3]) for i in range(len(seq))]
+    poses = np.asarray(seq.poses)
+    points = np.concatenate([s @ p[:3, :3].T + p[:3, 3]
+                             for s, p in zip(sweeps, poses, strict=True)])
+    frame = np.concatenate([np.full(len(s), f) for f, s in enumerate(sweeps)])
+    moving = np.concatenate([seq.semantic(i)[::stride] for i in range(len(seq))]) >= 252
+    times = (seq.times - seq.times[0]) / (seq.times[-1] - seq.times[0])
+    tracks, members = find_moving(points, frame, sweeps, poses, times, CONFIG)
+    assert len(tracks) == 1
+    assert moving[members[0]].mean() > 0.95  # measured: 0.99
+    assert np.isin(np.flatnonzero(moving), members[0]).mean() > 0.5  # measured: 0.69

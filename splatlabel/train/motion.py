@@ -313,6 +313,9 @@ def fit_tracks(points: np.ndarray, frame: np.ndarray, labels: np.ndarray, times:
             continue
         if config.refine_step > 0:
             draft.path = refine_velocity(points[own], frame[own], times, draft, config)
+        # a static object's seen-through edges can drift in centroid; aligned, they stand still
+        if np.linalg.norm(draft.path[0]) * frame_dt < config.min_speed:
+            continue
         point_track[own] = len(tracks)
         tracks.append(draft)
     return tracks, point_track

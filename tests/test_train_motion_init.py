@@ -9,7 +9,9 @@ moves in many frames, and a walker.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,6 +31,9 @@ from splatlabel.train.motion import (
     path_offset,
     path_to_coeffs,
 )
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from motion import MOVING_RAW, chunk_lidar  # noqa: E402  (benchmarks/motion.py)
 
 FRAMES = 16
 FRAME_DT_S = 0.1  # seconds between sweeps
@@ -204,15 +209,8 @@ def test_real_sweeps_give_tracks_on_moving_points_only(kitti_mini):
     # On the real sample only one actor moves (a motorcyclist, raw label 255). The edges of a few
     # static objects are seen through as the car drives by; their clusters' centroids drift, but
     # aligned they stand still, and are dropped (before that check: 2 more tracks, 13 % precision).
-    seq = open_sequence(kitti_mini)
-    stride = 2
-    sweeps = [np.ascontiguousarray(seq.scan(i)[::stride, :3]) for i in range(len(seq))]
-    poses = np.asarray(seq.poses)
-    points = np.concatenate([s @ p[:3, :3].T + p[:3, 3]
-                             for s, p in zip(sweeps, poses, strict=True)])
-    frame = np.concatenate([np.full(len(s), f) for f, s in enumerate(sweeps)])
-    moving = np.concatenate([seq.semantic(i)[::stride] for i in range(len(seq))]) >= 252
-    times = (seq.times - seq.times[0]) / (seq.times[-1] - seq.times[0])
+    points, frame, raw, _, sweeps, poses, times = chunk_lidar(open_sequence(kitti_mini), 0, 10, 2)
+    moving = np.isin(raw, MOVING_RAW)
     tracks, members = find_moving(points, frame, sweeps, poses, times, CONFIG)
     assert len(tracks) == 1
     assert moving[members[0]].mean() > 0.95  # measured: 0.99

@@ -21,6 +21,7 @@ import numpy as np
 from splatlabel.classes import RAW_NAMES
 from splatlabel.data import open_sequence
 from splatlabel.eval.tables import markdown_table
+from splatlabel.extract.carry import sweep_returns
 from splatlabel.train.motion import MotionInitConfig, find_moving, frame_step
 
 MOVING_RAW = tuple(k for k in sorted(RAW_NAMES) if k >= 252)  # raw "moving-*" ids
@@ -32,8 +33,7 @@ def chunk_lidar(seq, start: int, frames: int, stride: int):
     index = range(start, min(start + frames, len(seq)))
     sweeps = [np.ascontiguousarray(seq.scan(i)[::stride, :3]) for i in index]
     poses = np.asarray(seq.poses[index.start:index.stop])
-    points = np.concatenate([s @ p[:3, :3].T + p[:3, 3]
-                             for s, p in zip(sweeps, poses, strict=True)])
+    points = np.concatenate(sweep_returns(sweeps, poses, 1))  # float32, as the trainer's
     frame = np.concatenate([np.full(len(s), f) for f, s in enumerate(sweeps)])
     raw = np.concatenate([seq.semantic(i)[::stride] for i in index])
     instance = np.concatenate([seq.instance(i)[::stride] for i in index])

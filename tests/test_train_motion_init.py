@@ -45,11 +45,6 @@ MAX_RANGE = 40.0  # m
 CONFIG = MotionInitConfig(enabled=True)
 
 
-def box_centre(f: int) -> np.ndarray:
-    """Centre [3] of the box at frame f (world = LiDAR frame, the sensor does not move)."""
-    return np.array([-7.5, 6.0, BOX_SIZE[2] / 2]) + SPEED * FRAME_DT_S * f
-
-
 @dataclass(frozen=True)
 class Mover:
     """A box moving at constant velocity in front of the sensor."""
@@ -59,6 +54,7 @@ class Mover:
     size: np.ndarray  # [3] extent (m)
 
     def centre(self, f: int) -> np.ndarray:
+        """Centre [3] at frame f (world = LiDAR frame, the sensor does not move)."""
         return self.start + self.velocity * FRAME_DT_S * f
 
 
@@ -154,11 +150,11 @@ def test_initialised_gaussians_follow_the_box(scene):
     assert torch.allclose(tau, tau[0].expand_as(tau))  # one reference frame
     for f in (0, 5, 15):
         state = model.state_at(float(times[f]))
-        offset = np.abs(state.means[moving.numpy()] - box_centre(f)) - BOX_SIZE / 2
+        offset = np.abs(state.means[moving.numpy()] - CAR.centre(f)) - BOX_SIZE / 2
         assert offset.max() < config.voxel_size  # every moving Gaussian on the box
         assert (state.existence[moving.numpy()] > 0.5).all()  # window covers the track
         static = state.means[~moving.numpy()]
-        inside = (np.abs(static - box_centre(f)) <= BOX_SIZE / 2 - 0.3).all(axis=1)
+        inside = (np.abs(static - CAR.centre(f)) <= BOX_SIZE / 2 - 0.3).all(axis=1)
         assert inside.sum() == 0  # no static Gaussian left inside the box's trail ...
     near_ground = np.abs(model.params["means"][~moving][:, 2].detach().numpy()) < 0.1
     assert near_ground.mean() > 0.5  # ... while the plane stays static

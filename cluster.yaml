@@ -13,7 +13,10 @@
 #
 # --train-gpus 1 matters here: the head has no GPU and workers start on demand, so the job cannot
 # infer from the cluster at start that training tasks should ask for one.
-# See docs/PIPELINE.md for the store layout, resuming and metrics.
+# The store must be S3 (or a file system every node mounts): a reclaimed spot worker takes its
+# disk with it. Training copies a checkpoint into the store (the first, then one per
+# --checkpoint-upload-s, 300 s), and the retry of a preempted chunk on another GPU worker resumes
+# from it. See docs/PIPELINE.md for the store layout, checkpoints, resuming and metrics.
 
 cluster_name: splatlabel
 

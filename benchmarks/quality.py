@@ -158,7 +158,8 @@ def job_args(seq_dir: Path, store: Path, suite: Suite, seed: int,
     args = [str(JOB_SCRIPT), "--sequence", str(seq_dir), "--out", str(store), "--preset", s.preset,
             *suite.semantics.flags(), "--seed", str(seed), "--no-evaluate"]
     optional = {"--chunk-length": s.chunk_length_s, "--chunk-overlap": s.chunk_overlap,
-                "--iterations": s.iterations, "--num-cpus": None if s.inline else s.num_cpus}
+                "--iterations": s.iterations, "--num-cpus": None if s.inline else s.num_cpus,
+                "--train-cpus": s.train_cpus}
     for flag, value in optional.items():
         if value is not None:
             args += [flag, str(value)]
@@ -751,6 +752,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: the suite's)")
     p.add_argument("--iterations", type=int, help="override the training preset's steps")
     p.add_argument("--preset", help="training preset of the job (default: the suite's)")
+    p.add_argument("--train-cpus", type=int, help="torch threads per training (default: the job's "
+                   "rule, the node's CPUs); 1 lets two benchmark processes share two cores")
     p.add_argument("--job-inline", action="store_true", help="run the job with --inline (no Ray)")
     p.add_argument("--keep-stores", action="store_true", help="continue SplatLabel runs from their "
                    "stores (the job skips what it finished) instead of starting them afresh")
@@ -777,7 +780,7 @@ def configure(args: argparse.Namespace) -> tuple[Suite, tuple[str, ...]]:
         raise ConfigError("--seeds needs at least one seed and --iterations must be >= 1")
     s = replace(s, seeds=seeds, iterations=args.iterations or s.iterations,
                 preset=args.preset or s.preset, inline=args.job_inline or s.inline,
-                keep_stores=args.keep_stores)
+                keep_stores=args.keep_stores, train_cpus=args.train_cpus or s.train_cpus)
     return replace(suite, splatlabel=s, scenes=chosen_scenes(suite, args)), labellers
 
 

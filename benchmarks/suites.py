@@ -71,6 +71,7 @@ class SplatLabelSettings:
     iterations: int | None = None  # --iterations override of the preset's steps (None: preset's)
     inline: bool = False  # --inline: every stage in one process, without Ray (tests, debugging)
     num_cpus: int | None = 2  # --num-cpus of the embedded Ray (None: all)
+    train_cpus: int | None = None  # --train-cpus, torch threads per training (None: the job's rule)
     keep_stores: bool = False  # reuse a run's store (the job resumes what it finished) instead
     # of deleting it first: continue a benchmark that was stopped, on unchanged code
 

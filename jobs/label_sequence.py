@@ -25,6 +25,7 @@ from pipeline.config import (  # noqa: E402
     TRAIN_ABLATIONS,
     TRAIN_PRESETS,
     VERIFY_MODES,
+    CheckpointConfig,
     ChunkingConfig,
     ClusterConfig,
     ExtractConfig,
@@ -93,7 +94,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0, help="training seed")
     tr.add_argument("--iterations", type=int, help="override the preset's optimisation steps")
     tr.add_argument("--no-resume", action="store_true", help="retrain a retried chunk from "
-                    "scratch instead of resuming its node-local checkpoint")
+                    "scratch instead of resuming its latest checkpoint")
+    tr.add_argument("--checkpoint-every", type=int, help="training steps between checkpoints "
+                    "(default: the preset's)")
+    tr.add_argument("--checkpoint-upload-s", type=float, default=CheckpointConfig.upload_every_s,
+                    help="copy a checkpoint into the store when this many seconds have passed "
+                    "since the last copy began (the first always; 0 = every checkpoint), so a "
+                    "chunk retried on another node resumes from it")
+    tr.add_argument("--no-checkpoint-upload", action="store_true", help="keep training "
+                    "checkpoints on the training node only")
     tr.add_argument("--ablation", action="append", default=[], choices=TRAIN_ABLATIONS,
                     help="switch on one of the paper's training ablations (repeatable)")
     ex = p.add_argument_group("outputs")
@@ -163,6 +172,9 @@ def job_config(args: argparse.Namespace, sequence: str) -> JobConfig:
                                 seed=args.seed, iterations=args.iterations,
                                 resume=not args.no_resume,
                                 ablations=tuple(sorted(set(args.ablation)))),
+        checkpoints=CheckpointConfig(every_steps=args.checkpoint_every,
+                                     upload_every_s=args.checkpoint_upload_s,
+                                     upload=not args.no_checkpoint_upload),
         extract=ExtractConfig(outputs=args.outputs, voxel_size=args.voxel_size,
                               frames_per_batch=args.frames_per_batch,
                               keep_probabilities=args.keep_probabilities,

@@ -1,6 +1,7 @@
 """Pipeline overhead benchmark: the same job in-process and on Ray, plus a re-run of a finished job.
 
     python -m pipeline.bench [--frames 30] [--iterations 20] [--num-cpus 1]
+    python -m pipeline.bench --scale [...]    # the driver at 1,000 chunks (pipeline/bench_scale.py)
 
 Ray runs with `--num-cpus` CPUs (1 = the same serial order of work as in-process, so the difference
 is Ray's overhead: start, worker processes, a fresh process per training task, transfers). Prints
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import io
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -43,6 +45,11 @@ def timed(cfg: JobConfig, executor: str) -> tuple[float, object]:
 
 
 def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--scale"]:  # its own options: python -m pipeline.bench --scale --help
+        from .bench_scale import main as scale_main
+
+        sys.exit(scale_main(argv[1:]))
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=30, help="synthetic frames")

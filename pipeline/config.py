@@ -52,8 +52,24 @@ class TrainingConfig:
     preset: str = "default"  # name in splatlabel.train.PRESETS
     seed: int = 0  # training seed; training is deterministic for a seed
     iterations: int | None = None  # overrides the preset's iteration count when set
-    resume: bool = True  # a retried chunk resumes from its node-local checkpoint (off: retrain)
+    resume: bool = True  # a retried chunk resumes from its latest checkpoint, on its node or in
+    # the store (off: retrain from step 0)
     ablations: tuple[str, ...] = ()  # switched-on training ablations, names in TRAIN_ABLATIONS
+
+
+@dataclass(frozen=True)
+class CheckpointConfig:
+    """Training checkpoints (pipeline/checkpoints.py): written on the training node every
+    `every_steps` and copied into the store, so that a chunk retried on another node (a reclaimed
+    spot worker) resumes from the latest copy. A resume is bit-identical, so none of it changes
+    results or enters a stage hash."""
+
+    every_steps: int | None = None  # steps between checkpoints; None = the training preset's
+    # checkpoint_every (default 1000, tiny and small 200)
+    upload_every_s: float = 300.0  # a checkpoint is copied into the store when this long has
+    # passed since the last copy began (the first always; 0 = every one); copies run beside
+    # training, one at a time, so a preemption loses at most this plus `every_steps` of work
+    upload: bool = True  # copy checkpoints into the store (off: node-local only)
 
 
 @dataclass(frozen=True)
@@ -119,6 +135,7 @@ class JobConfig:
     chunking: ChunkingConfig = field(default_factory=ChunkingConfig)  # chunk cutting
     semantics: SemanticsConfig = field(default_factory=SemanticsConfig)  # 2D soft labels
     training: TrainingConfig = field(default_factory=TrainingConfig)  # chunk training
+    checkpoints: CheckpointConfig = field(default_factory=CheckpointConfig)  # training resume
     extract: ExtractConfig = field(default_factory=ExtractConfig)  # label extraction
     cluster: ClusterConfig = field(default_factory=ClusterConfig)  # task placement
     evaluate: bool = True  # evaluate against ground truth when the sequence has labels
@@ -169,11 +186,18 @@ def validate(cfg: JobConfig) -> None:
 
 
 def validate_running(cfg: JobConfig) -> None:
-    """Raise ConfigError on connection, verification and lock settings that cannot work."""
+    """Raise ConfigError on connection, verification, checkpoint and lock settings that cannot
+    work."""
     if cfg.cluster.connect_timeout_s <= 0:
         raise ConfigError(f"--connect-timeout must be > 0 s, got {cfg.cluster.connect_timeout_s}")
     if cfg.verify.mode not in VERIFY_MODES:
         raise ConfigError(f"--verify must be one of {VERIFY_MODES}, got {cfg.verify.mode!r}")
+    if cfg.checkpoints.every_steps is not None and cfg.checkpoints.every_steps < 1:
+        raise ConfigError(f"--checkpoint-every must be >= 1 step, got "
+                          f"{cfg.checkpoints.every_steps}")
+    if cfg.checkpoints.upload_every_s < 0:
+        raise ConfigError(f"--checkpoint-upload-s must be >= 0 s, got "
+                          f"{cfg.checkpoints.upload_every_s}")
     if cfg.lock.lease_s <= 0 or cfg.lock.poll_s <= 0:
         raise ConfigError(f"lock lease and poll times must be > 0 s, got {cfg.lock.lease_s}, "
                           f"{cfg.lock.poll_s}")

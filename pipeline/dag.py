@@ -15,12 +15,14 @@ object refs of small UnitResults.
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import json
 import sys
 import time
 import traceback
-from collections import deque
-from collections.abc import Iterable
+from collections import Counter, defaultdict, deque
+from collections.abc import Container, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, TextIO
 
@@ -41,6 +43,7 @@ from .manifest import (
     BLOCKED,
     FAILED,
     SKIPPED,
+    Manifest,
     UnitResult,
     files_problem,
     listed_sizes,
@@ -50,7 +53,14 @@ from .manifest import (
     settings_match,
 )
 from .progress import ProgressDisplay, start_progress_actor
-from .stages import StageSpec, missing_requirement, remote_options, run_unit, run_unit_in_task
+from .stages import (
+    StageSpec,
+    missing_requirement,
+    remote_options,
+    run_unit,
+    run_unit_in_task,
+    task_gpus,
+)
 from .status import (
     PLAN_FILE,  # written under work/<seq>/ once the chunks are known
     SEMANTICS_NOTE,  # the 2D source's description, beside the labels
@@ -58,6 +68,11 @@ from .status import (
 from .store import Store, sequence_layout
 
 SPLIT_UNIT = "all"  # unit name of the single split, evaluate and pictures units
+MANIFEST_READERS = 16  # committed manifests read at once before the skip checks (S3: each
+# read is a round trip, so one after another they made a resume of 10k units slow)
+INLINE_ARG_BYTES = 100 * 1024  # Ray's max_direct_call_object_size: larger values go through
+# the object store
+REPORT_EVERY_S = 0.5  # the longest the progress actor's unit counters lag while units settle
 
 
 @dataclass(frozen=True)
@@ -231,16 +246,21 @@ class InlineExecutor:
     def has_pending(self) -> bool:
         return bool(self.finished)
 
-    def wait_one(self) -> tuple[str, UnitResult | BaseException]:
-        return self.finished.popleft()
+    def wait_some(self) -> list[tuple[str, UnitResult | BaseException]]:
+        done = list(self.finished)
+        self.finished.clear()
+        return done
 
     def report(self, result: UnitResult) -> None:
+        pass
+
+    def flush(self) -> None:
         pass
 
     def cluster_gpus(self) -> float:
         return 0.0
 
-    def node_cpus(self) -> int:
+    def node_cpus(self, gpu: bool = False) -> int:
         return 1  # in-process units keep this process's threads
 
     def close(self) -> None:
@@ -259,25 +279,46 @@ class RayExecutor:
         # max_calls can only be set where the remote function is made, not in .options()
         self.remote = {False: ray.remote(run_unit_in_task),
                        True: ray.remote(max_calls=1)(run_unit_in_task)}
-        self.refs: dict[str, Any] = {}
-        self.pending: dict[Any, str] = {}
+        self.refs: dict[str, Any] = {}  # key -> a settled result, or the ref of its put copy
+        self.pending: dict[Any, str] = {}  # task ref -> key
+        self.unreported: Counter = Counter()  # (done|failed, stage) -> units not yet reported
+        self.reported_at = time.monotonic()  # when the progress actor last heard of units
         self.progress = start_progress_actor(seq)
         self.gpus = float(ray.cluster_resources().get("GPU", 0.0))  # at start: see --train-gpus
 
     def submit(self, key: str, spec: StageSpec, options: dict[str, Any],
                ctx_args: dict[str, Any], inputs: list[UnitResult]) -> None:
-        args = [self.refs.get(r.key, r) for r in inputs]
+        args = [self.arg(r) for r in inputs]
         options = dict(options)
         fresh = options.pop("max_calls", None) == 1
         ref = self.remote[fresh].options(**options).remote(spec, ctx_args, *args)
-        self.refs[key] = ref
         self.pending[ref] = key
+
+    def arg(self, result: UnitResult) -> Any:
+        """How a settled result travels to its dependants: small ones as the value (Ray
+        inlines it into each task), larger ones put once by the driver, so they live on the
+        driver's node. A task's own return ref of that size lives on the node that ran it, and
+        when that node goes away Ray re-runs the finished task to rebuild it."""
+        if result.key not in self.refs:
+            large = len(self.ray.cloudpickle.dumps(result)) > INLINE_ARG_BYTES
+            self.refs[result.key] = self.ray.put(result) if large else result
+        return self.refs[result.key]
 
     def has_pending(self) -> bool:
         return bool(self.pending)
 
-    def wait_one(self) -> tuple[str, UnitResult | BaseException]:
-        [ref], _ = self.ray.wait(list(self.pending), num_returns=1)
+    def wait_some(self) -> list[tuple[str, UnitResult | BaseException]]:
+        """The outcomes of every finished task, at least one (blocks until one is): one wait
+        over the pending refs per batch, not one per unit."""
+        pending = list(self.pending)
+        done, _ = self.ray.wait(pending, num_returns=len(pending), timeout=0)
+        if not done:
+            self.flush()  # about to block, maybe for hours: the dashboard shows what settled
+            self.ray.wait(pending, num_returns=1)
+            done, _ = self.ray.wait(pending, num_returns=len(pending), timeout=0)
+        return [self.outcome(ref) for ref in done]
+
+    def outcome(self, ref: Any) -> tuple[str, UnitResult | BaseException]:
         key = self.pending.pop(ref)
         try:
             return key, self.ray.get(ref)
@@ -285,20 +326,68 @@ class RayExecutor:
             return key, exc
 
     def report(self, result: UnitResult) -> None:
-        self.progress.record.remote("done" if result.ok else "failed", result.stage, result.unit,
-                                    {"status": result.status})
+        """Count the outcome for the progress actor; sent in batches (an actor call per unit
+        cost the driver a millisecond each), at least every REPORT_EVERY_S while units settle
+        and whenever the driver is about to wait."""
+        self.unreported[("done" if result.ok else "failed", result.stage)] += 1
+        if time.monotonic() - self.reported_at >= REPORT_EVERY_S:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.unreported:
+            self.progress.record_units.remote(dict(self.unreported))
+            self.unreported.clear()
+        self.reported_at = time.monotonic()
 
     def cluster_gpus(self) -> float:
         return self.gpus
 
-    def node_cpus(self) -> int:
-        """CPUs of the largest alive node (a task cannot take more than one node has)."""
-        nodes = [n for n in self.ray.nodes() if n.get("Alive")]
-        return max([int(n.get("Resources", {}).get("CPU", 1)) for n in nodes] or [1])
+    def node_cpus(self, gpu: bool = False) -> int:
+        """CPUs of the largest alive node (a task cannot take more than one node has); with
+        `gpu`, of the largest node with a GPU, 1 while none has joined (autoscaled GPU workers
+        start on demand). A CPU head larger than its GPU workers would otherwise make a lone
+        chunk's training ask for more CPUs than any GPU node has: it would never be scheduled."""
+        nodes = [n.get("Resources", {}) for n in self.ray.nodes() if n.get("Alive")]
+        if gpu:
+            nodes = [r for r in nodes if r.get("GPU", 0) > 0]
+        return max([int(r.get("CPU", 1)) for r in nodes] or [1])
 
     def close(self) -> None:
         """End the progress actor (its metrics were exported while it ran)."""
+        self.flush()
         self.ray.kill(self.progress)
+
+
+class ReadyQueue:
+    """The units of a plan whose inputs are all settled, handed out in plan order; a unit joins
+    when its last input settles. Reverse edges, because scanning every waiting unit after each
+    settled one cost units x inputs per unit: quadratic in the plan's size."""
+
+    def __init__(self, plan: list[UnitPlan], settled: Container[str]):
+        self.plan = plan
+        self.missing: dict[str, int] = {}  # key -> inputs not settled yet
+        self.dependants: dict[str, list[int]] = defaultdict(list)  # key -> plan positions
+        for position, unit in enumerate(plan):
+            waiting = {key for key in unit.inputs if key not in settled}
+            self.missing[unit.key] = len(waiting)
+            for key in waiting:
+                self.dependants[key].append(position)
+        self.heap = [n for n, unit in enumerate(plan) if not self.missing[unit.key]]
+        heapq.heapify(self.heap)
+
+    def pop(self) -> UnitPlan | None:
+        """The ready unit earliest in the plan, None when none is ready."""
+        return self.plan[heapq.heappop(self.heap)] if self.heap else None
+
+    def settle(self, key: str) -> None:
+        for position in self.dependants.pop(key, ()):
+            unit = self.plan[position]
+            self.missing[unit.key] -= 1
+            if not self.missing[unit.key]:
+                heapq.heappush(self.heap, position)
+
+    def never_ready(self) -> list[str]:
+        return sorted(key for key, count in self.missing.items() if count)
 
 
 @dataclass
@@ -319,30 +408,66 @@ class Scheduler:
     hash_files: bool = False  # skip checks compare sha256 too (set with the listing)
     damaged: dict[str, str] = field(default_factory=dict)  # key -> what did not match
     lock: DriverLock | None = None  # this driver's lock, checked before each dispatch
+    queue: ReadyQueue | None = None  # the units of the plan being run that are ready
+    manifests: dict[str, Manifest | DataError | None] = field(default_factory=dict)  # key ->
+    # its committed manifest (None: none; DataError: unreadable), read ahead of the skip checks
+    config_hashes: dict[str, str] = field(default_factory=dict)  # stage -> stage_config_hash
 
     def run(self, plan: list[UnitPlan]) -> dict[str, UnitResult]:
-        waiting = {u.key: u for u in plan}
-        by_key = dict(waiting)
-        while waiting or self.executor.has_pending():
-            progressed = True
-            while progressed:
-                progressed = False
-                for key in [k for k, u in waiting.items() if self.inputs_finished(u)]:
-                    self.dispatch(waiting.pop(key))
-                    progressed = True
-                    while self.executor.eager and self.executor.has_pending():
-                        done_key, outcome = self.executor.wait_one()  # report as it happens
-                        self.finish(by_key[done_key], outcome)
+        """Dispatch every unit of `plan` once its inputs are settled, the ready ones in plan
+        order (training before the units that could take its CPUs), until all are settled."""
+        self.queue = ReadyQueue(plan, self.results)
+        self.prefetch(plan)
+        by_key = {u.key: u for u in plan}
+        while True:
+            while (unit := self.queue.pop()) is not None:
+                self.dispatch(unit)
+                for key, outcome in self.executor.wait_some() if self.executor.eager else ():
+                    self.finish(by_key[key], outcome)  # reported as it happens
             if not self.executor.has_pending():
-                if waiting:  # inputs outside the plan that never finish: a planning bug
-                    raise RuntimeError(f"units can never run: {sorted(waiting)}")
                 break
-            key, outcome = self.executor.wait_one()
-            self.finish(by_key[key], outcome)
+            for key, outcome in self.executor.wait_some():
+                self.finish(by_key[key], outcome)
+        self.executor.flush()
+        stuck = self.queue.never_ready()
+        if stuck:  # inputs outside the plan that never settle: a planning bug
+            raise RuntimeError(f"units can never run: {stuck}")
         return self.results
 
-    def inputs_finished(self, unit: UnitPlan) -> bool:
-        return all(i in self.results for i in unit.inputs)
+    def prefetch(self, plan: list[UnitPlan]) -> None:
+        """Read the committed manifests of a plan's units ahead of their skip checks: which
+        exist comes from one listing of the sequence's folders (no request for a unit that was
+        never committed), and they are read MANIFEST_READERS at a time."""
+        if self.cfg.force:
+            return
+        listed = self.listing()
+        self.manifests.update({u.key: None for u in plan})
+        present = [u for u in plan if manifest_path(self.seq, u.stage, u.unit) in listed]
+        with ThreadPoolExecutor(MANIFEST_READERS) as pool:
+            for unit, manifest in zip(present, pool.map(self.read_committed, present),
+                                      strict=True):
+                self.manifests[unit.key] = manifest
+
+    def read_committed(self, unit: UnitPlan) -> Manifest | DataError | None:
+        try:
+            return read_manifest(self.store, self.seq, unit.stage, unit.unit)
+        except DataError as exc:  # unreadable: damage, recorded at its skip check
+            return exc
+
+    def listing(self) -> dict[str, int]:
+        """Store path -> size of every file in the sequence's folders, listed once (S3: one
+        request per thousand files instead of one per file)."""
+        if self.sizes is None:
+            layout = sequence_layout(self.seq)
+            self.sizes = listed_sizes(self.store, [layout["outputs"], layout["work"]])
+            self.hash_files = hashes_files(self.cfg.verify, self.store, self.sizes)
+        return self.sizes
+
+    def config_hash(self, stage: str) -> str:
+        """stage_config_hash, once per stage (resolving the library configs costs ms)."""
+        if stage not in self.config_hashes:
+            self.config_hashes[stage] = stage_config_hash(self.cfg, stage)
+        return self.config_hashes[stage]
 
     def dispatch(self, unit: UnitPlan) -> None:
         if self.lock is not None:
@@ -364,7 +489,8 @@ class Scheduler:
         ctx_args = {"config": self.cfg, "store": self.store, "seq": self.seq, "unit": unit.unit,
                     "params": unit.params, "faults": self.faults,
                     "progress": self.executor.progress,
-                    "extra_inputs": self.unit_extra_inputs(unit)}
+                    "extra_inputs": self.unit_extra_inputs(unit),
+                    "config_hash": self.config_hash(unit.stage)}
         options = remote_options(spec, self.seq, unit.unit, self.cfg, self.executor.cluster_gpus(),
                                  self.shared_cpus)
         self.executor.submit(unit.key, spec, options, ctx_args, inputs)
@@ -375,17 +501,13 @@ class Scheduler:
         if self.cfg.force:
             return None
         digests = {r.key: r.manifest.digest for r in inputs} | self.unit_extra_inputs(unit)
-        try:
-            existing = read_manifest(self.store, self.seq, unit.stage, unit.unit)
-        except DataError as exc:
-            return self.damage(unit, exc.problem)
-        if not settings_match(existing, stage_config_hash(self.cfg, unit.stage), digests):
+        existing = (self.manifests.pop(unit.key) if unit.key in self.manifests else
+                    self.read_committed(unit))
+        if isinstance(existing, DataError):
+            return self.damage(unit, existing.problem)
+        if not settings_match(existing, self.config_hash(unit.stage), digests):
             return None  # new settings or inputs: recomputed, nothing damaged
-        if self.sizes is None:  # one listing instead of a request per file (S3: thousands)
-            layout = sequence_layout(self.seq)
-            self.sizes = listed_sizes(self.store, [layout["outputs"], layout["work"]])
-            self.hash_files = hashes_files(self.cfg.verify, self.store, self.sizes)
-        problem = files_problem(existing, self.sizes.get,
+        problem = files_problem(existing, self.listing().get,
                                 self.store.sha256 if self.hash_files else None)
         if problem:
             return self.damage(unit, problem)
@@ -421,6 +543,8 @@ class Scheduler:
 
     def settle(self, result: UnitResult) -> None:
         self.results[result.key] = result
+        if self.queue is not None:
+            self.queue.settle(result.key)
         self.executor.report(result)
         if self.display is not None:
             self.display.update(result)
@@ -478,6 +602,13 @@ def share_cpus(cfg: JobConfig, node_cpus: int, units: list[UnitPlan],
     return max(1, min(node_cpus, node_cpus // max(sharing, 1)))
 
 
+def sharing_needs_gpu(cfg: JobConfig, stages: dict[str, StageSpec], cluster_gpus: float) -> bool:
+    """Whether the tasks that take a share of a node's CPUs (training) also ask for a GPU: then
+    the share is of a GPU node's CPUs."""
+    return any(spec.shares_node and task_gpus(spec, cfg, cluster_gpus) > 0
+               for spec in stages.values())
+
+
 def run_job(cfg: JobConfig, stages: dict[str, StageSpec] | None = None, executor: str = "ray",
             stream: TextIO | None = None) -> JobReport:
     """Run (or resume) the whole DAG of one sequence; never raises for a failing chunk. One
@@ -513,12 +644,14 @@ def run_locked(cfg: JobConfig, stages: dict[str, StageSpec], executor: str, stre
         left_out = split.manifest.meta.get(LEFT_OUT_KEY)
         if left_out:  # an earlier run may have labelled them before they went bad
             remove_frame_outputs(store, seq, [r["frame"] for r in left_out])
+            sched.sizes = None  # listed before they were removed
         plan = plan_chunk_units(split.manifest.meta, cfg)
         store.write_bytes(f"{sequence_layout(seq)['work']}/{PLAN_FILE}",
                           json.dumps([u.key for u in plan]).encode())
         run_units, outside = select_chunks(plan, cfg.only_chunks)
         take_committed(sched, outside)
-        sched.shared_cpus = share_cpus(cfg, execu.node_cpus(), run_units, stages)
+        sched.shared_cpus = share_cpus(cfg, execu.node_cpus(sharing_needs_gpu(
+            cfg, stages, execu.cluster_gpus())), run_units, stages)
         sched.display.close()
         sched.display = ProgressDisplay(total=len(run_units), stream=stream)
         sched.run(run_units)

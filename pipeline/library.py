@@ -22,6 +22,12 @@ import numpy as np
 
 from splatlabel.errors import DataError
 
+from .checkpoints import (
+    CheckpointStore,
+    CheckpointUploader,
+    clear_unit_checkpoints,
+    restore_latest,
+)
 from .config import (
     library_extract_config,
     library_train_config,
@@ -33,7 +39,7 @@ from .frames import LEFT_OUT_KEY, bad_frames, without_left_out
 from .stages import CACHE_ENV, PHASES_KEY, StageContext, StageSpec
 from .store import local_file, sequence_layout, unit_dir
 
-EVAL_POINTS_FILE = "points.json"  # evaluator JSON (CONTRACTS.md format) of the point labels
+EVAL_POINTS_FILE = "points.json"  # evaluator JSON (docs/FORMATS.md) of the point labels
 EVAL_OCCUPANCY_FILE = "occupancy.json"  # SSC scores of the occupancy grids
 SEMANTICS_FILE = "semantics.parquet"  # precompute: soft labels (splatlabel.semantics.store)
 GAUSSIANS_FILE = "gaussians.parquet"  # train: the chunk's Gaussians (splatlabel.model I/O)
@@ -151,11 +157,16 @@ def precompute_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
             "semantics_source": source.name}
 
 
-def checkpoint_dir(ctx: StageContext, inputs_digest: str) -> Path:
-    """A node-local directory that outlives the task, so a retried chunk resumes its training;
-    keyed by settings and inputs, so a checkpoint of other soft labels is never resumed."""
-    key = stable_hash([ctx.store.uri, ctx.seq, ctx.unit, stage_config_hash(ctx.config, "train"),
-                       inputs_digest])
+def checkpoint_key(ctx: StageContext, inputs_digest: str) -> str:
+    """What a chunk's training checkpoints belong to, its settings and inputs: a checkpoint of
+    other soft labels or settings is never resumed."""
+    return stable_hash([ctx.store.uri, ctx.seq, ctx.unit, stage_config_hash(ctx.config, "train"),
+                        inputs_digest])
+
+
+def checkpoint_dir(key: str) -> Path:
+    """A node-local directory that outlives the task, so a retry on the same node resumes its
+    training without a download."""
     return Path(os.environ.get(CACHE_ENV, Path.home() / ".cache" / "splatlabel")) / "ckpt" / key
 
 
@@ -171,7 +182,7 @@ def train_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     """Fit the chunk's 4D Gaussians; report iteration and loss to the progress actor."""
     import torch
 
-    from splatlabel.train import load_chunk_data, train_chunk
+    from splatlabel.train import load_chunk_data
     from splatlabel.train.trainer import PhaseClock
 
     started = time.perf_counter()
@@ -188,16 +199,49 @@ def train_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     def progress(step: int, total: int, losses: dict[str, float]) -> None:
         ctx.report("train", iteration=step, total=total, loss=losses.get("total"))
 
-    ckpt = checkpoint_dir(ctx, precomputed.digest)
-    if not ctx.config.training.resume:
-        shutil.rmtree(ckpt, ignore_errors=True)
     clock = PhaseClock()
-    model = train_chunk(data, None, config, progress=progress, checkpoint_dir=ckpt, clock=clock)
+    model, checkpoints = checkpointed_training(ctx, data, config, precomputed.digest, progress,
+                                               clock)
     model.save_parquet(ctx.output(f"{unit_dir(ctx.seq, 'train', ctx.unit)}/{GAUSSIANS_FILE}"))
-    shutil.rmtree(ckpt, ignore_errors=True)
-    return {"gaussians": len(model), PHASES_KEY: clock.seconds | {
+    return {"gaussians": len(model), PHASES_KEY: clock.seconds | checkpoints | {
         "load_s": round(loaded - started, 3), "steps_run": clock.steps,
         "threads": torch.get_num_threads(), "image_size": list(data.size)}}
+
+
+def checkpointed_training(ctx: StageContext, data, config, inputs_digest: str, progress,
+                          clock) -> tuple[Any, dict[str, Any]]:
+    """train_chunk with checkpoints every CheckpointConfig.every_steps, copied into the store
+    (pipeline/checkpoints.py) so that a retry on any node resumes from the newest: (the model,
+    where it resumed from and what was copied, for the manifest's timing)."""
+    from splatlabel.train import train_chunk
+
+    settings = ctx.config.checkpoints
+    if settings.every_steps is not None:
+        config = dataclasses.replace(config, checkpoint_every=settings.every_steps)
+    key = checkpoint_key(ctx, inputs_digest)
+    local, shared = checkpoint_dir(key), CheckpointStore(ctx.store, ctx.seq, ctx.unit, key)
+    resumed: dict[str, Any] = {}
+    if ctx.config.training.resume:
+        shared.clear_other_keys()
+        resumed = restore_latest(shared, local)
+    else:
+        shutil.rmtree(local, ignore_errors=True)
+        clear_unit_checkpoints(ctx.store, ctx.seq, ctx.unit)
+    uploader = CheckpointUploader(shared if settings.upload else None, settings.upload_every_s)
+    try:
+        model = train_chunk(data, None, config, progress=progress, checkpoint_dir=local,
+                            clock=clock, on_checkpoint=uploader.offer)
+    finally:
+        copied = uploader.close()
+    shutil.rmtree(local, ignore_errors=True)
+    if resumed:
+        resumed["resumed_from_step"] = config.optim.steps - clock.steps
+    return model, resumed | copied
+
+
+def drop_training_checkpoints(ctx: StageContext) -> None:
+    """A committed train unit's store checkpoints are of no more use."""
+    clear_unit_checkpoints(ctx.store, ctx.seq, ctx.unit)
 
 
 def extract_config(ctx: StageContext):
@@ -546,7 +590,8 @@ STAGES: dict[str, StageSpec] = {
         "splatlabel.train.config:get_preset"), uses_gpu=sam3_needs_gpu),
     "train": StageSpec("train", train_stage, ("splatlabel.train:train_chunk",
                                               "splatlabel.train:load_chunk_data"),
-                       uses_gpu=True, fresh_process=True, shares_node=True),
+                       uses_gpu=True, fresh_process=True, shares_node=True,
+                       after_commit=drop_training_checkpoints),
     "views": StageSpec("views", views_stage, ("splatlabel.extract:view_labels",
                                               "splatlabel.semantics:get_source",
                                               "splatlabel.train.config:get_preset")),

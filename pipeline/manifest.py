@@ -7,6 +7,7 @@ and every file written with its size and sha256. A later run skips the unit when
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Callable
@@ -44,10 +45,12 @@ class Manifest:
     def key(self) -> str:
         return f"{self.stage}/{self.unit}"
 
-    @property
+    @functools.cached_property
     def digest(self) -> str:
         """Identity of the content (files and meta): a unit recomputed under new settings that
-        writes the same bytes keeps its digest, so its dependants stay valid and are skipped."""
+        writes the same bytes keeps its digest, so its dependants stay valid and are skipped.
+        Computed once: every dependant's skip check asks for it, and a split of 40k frames
+        takes 30 ms to serialise (a manifest is never changed once made)."""
         body = {"seq": self.seq, "stage": self.stage, "unit": self.unit, "files": self.files,
                 "meta": self.meta, "version": self.version}
         text = json.dumps(body, sort_keys=True, separators=(",", ":"))

@@ -58,6 +58,13 @@ class ProgressActor:
         elif kind == "failed":
             self.units_failed.inc(1.0, {"seq": self.seq, "stage": stage})
 
+    def record_units(self, counts: dict[tuple[str, str], int]) -> None:
+        """Unit outcomes the driver reports in batches: ("done" | "failed", stage) -> units."""
+        for (kind, stage), units in counts.items():
+            self.kind_counts[kind] += units
+            counter = self.units_done if kind == "done" else self.units_failed
+            counter.inc(float(units), {"seq": self.seq, "stage": stage})
+
     def summary(self) -> dict[str, int]:
         """Event counts by kind (tests and the end-of-job summary read it)."""
         return dict(self.kind_counts)
@@ -68,11 +75,16 @@ class ProgressActor:
 
 
 def start_progress_actor(seq: str):
-    """A progress actor for this job (needs a connected Ray); it lives as long as the driver."""
+    """A progress actor for this job (needs a connected Ray); it lives as long as the driver,
+    on the driver's node: a worker node that goes away (a reclaimed spot instance) must not
+    take the job's metrics with it."""
     import ray
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
     run = uuid.uuid4().hex[:8]  # a killed predecessor may still hold a fixed name for a moment
-    return ray.remote(num_cpus=0)(ProgressActor).options(name=f"progress/{seq}/{run}").remote(seq)
+    here = NodeAffinitySchedulingStrategy(ray.get_runtime_context().get_node_id(), soft=False)
+    return ray.remote(num_cpus=0)(ProgressActor).options(
+        name=f"progress/{seq}/{run}", scheduling_strategy=here).remote(seq)
 
 
 @dataclass

@@ -12,6 +12,7 @@ import hashlib
 import importlib
 import importlib.util
 import json
+import logging
 import os
 import shutil
 import socket
@@ -43,6 +44,7 @@ from .manifest import (
 from .store import RUNNING_NAME, Store, scratch_dir, unit_dir
 
 HASH_BUFFER_BYTES = 4 << 20  # read size when hashing local output files
+LOG = logging.getLogger("splatlabel.pipeline")
 CACHE_ENV = "SPLATLABEL_CACHE"  # local cache directory for inputs fetched from remote stores
 
 
@@ -61,6 +63,8 @@ class StageSpec:
     # one; a function decides per job (e.g. only when the 2D source is SAM 3)
     fresh_process: bool = False  # max_calls=1: release GPU memory after each task
     shares_node: bool = False  # takes a share of a node's CPUs (threads), not one CPU
+    after_commit: Callable[[StageContext], None] | None = None  # clean-up once the unit is
+    # committed (e.g. delete its training checkpoints from the store)
 
 
 @dataclass
@@ -211,7 +215,9 @@ def run_unit(spec: StageSpec, ctx_args: dict[str, Any], *input_results: UnitResu
         return UnitResult(spec.name, unit, BLOCKED, error=f"inputs not available: {', '.join(bad)}")
     inputs = {r.key: r.manifest for r in input_results}
     digests = {k: m.digest for k, m in inputs.items()} | ctx_args.get("extra_inputs", {})
-    config_hash = stage_config_hash(cfg, spec.name)
+    # the driver's hash when it sent one: the one its skip checks compare, and computing it
+    # here would import the library configs in every fresh worker
+    config_hash = ctx_args.get("config_hash") or stage_config_hash(cfg, spec.name)
     existing = read_manifest(store, seq, spec.name, unit)
     if not cfg.force and manifest_matches(store, existing, config_hash, digests):
         return UnitResult(spec.name, unit, SKIPPED, manifest=existing)
@@ -234,6 +240,7 @@ def run_unit(spec: StageSpec, ctx_args: dict[str, Any], *input_results: UnitResu
         manifest = Manifest(seq=seq, stage=spec.name, unit=unit, config_hash=config_hash,
                             inputs=digests, files=files, meta=meta, timing=timing)
         commit_manifest(store, manifest)
+        run_after_commit(spec, ctx)
         return UnitResult(spec.name, unit, DONE, manifest=manifest)
     except Exception as exc:  # application errors are data: recorded, reported, never fatal
         message = f"{type(exc).__name__}: {exc}"
@@ -247,6 +254,27 @@ def run_unit(spec: StageSpec, ctx_args: dict[str, Any], *input_results: UnitResu
         shutil.rmtree(ctx.workdir, ignore_errors=True)
 
 
+def run_after_commit(spec: StageSpec, ctx: StageContext) -> None:
+    """The stage's clean-up once its unit is committed; a failure there is logged and never
+    uncommits the unit, whose files are complete."""
+    if spec.after_commit is None:
+        return
+    try:
+        spec.after_commit(ctx)
+    except Exception as exc:  # leftovers cost space, not correctness
+        LOG.warning("clean-up after %s/%s failed: %s: %s", spec.name, ctx.unit,
+                    type(exc).__name__, exc)
+
+
+def task_gpus(spec: StageSpec, cfg: JobConfig, cluster_gpus: float) -> float:
+    """GPUs a unit's task asks for: --train-gpus for a stage that uses one, else 1 when the
+    cluster had a GPU at start, else none."""
+    if not (spec.uses_gpu(cfg) if callable(spec.uses_gpu) else spec.uses_gpu):
+        return 0
+    gpus = cfg.cluster.train_gpus
+    return gpus if gpus is not None else (1 if cluster_gpus >= 1 else 0)
+
+
 def remote_options(spec: StageSpec, seq: str, unit: str, cfg: JobConfig,
                    cluster_gpus: float, shared_cpus: int = 1) -> dict[str, Any]:
     """Ray task options of one unit: its dashboard name, resources and retry policy.
@@ -257,8 +285,7 @@ def remote_options(spec: StageSpec, seq: str, unit: str, cfg: JobConfig,
     options: dict[str, Any] = {"name": f"{spec.name}/{seq}/{unit}",
                                "max_retries": cfg.cluster.max_retries, "num_cpus": cpus}
     if spec.uses_gpu(cfg) if callable(spec.uses_gpu) else spec.uses_gpu:
-        gpus = cfg.cluster.train_gpus
-        options["num_gpus"] = gpus if gpus is not None else (1 if cluster_gpus >= 1 else 0)
+        options["num_gpus"] = task_gpus(spec, cfg, cluster_gpus)
     if spec.fresh_process:
         options["max_calls"] = 1
     return options

@@ -6,21 +6,25 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Iterable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TextIO
 
+from splatlabel.errors import DataError
 from splatlabel.eval.predictions import SEMANTICS_NOTE  # in sequences/<seq>/: the 2D source
 
 from .config import LockConfig
 from .frames import LEFT_OUT_KEY, left_out_lines
 from .lock import current_driver
 from .manifest import read_error, read_manifest
-from .store import RUNNING_NAME, Store, sequence_layout, unit_dir
+from .store import ERROR_NAME, MANIFEST_NAME, RUNNING_NAME, Store, sequence_layout, unit_dir
 
 STAGE_ORDER = ("split", "precompute", "train", "views", "transients", "extract", "stitch",
                "evaluate", "pictures")  # as planned per chunk, then labelling
 DONE, RUNNING, FAILED, PENDING = "done", "running", "failed", "pending"  # states status shows
 PLAN_FILE = "_plan.json"  # same name as pipeline.dag.PLAN_FILE (kept here: no Ray import)
+STATUS_READERS = 16  # unit files read at once (on S3 each read is a round trip)
 
 
 @dataclass(frozen=True)
@@ -33,37 +37,66 @@ class UnitStatus:
     detail: str = ""  # error line, running host, or duration
 
 
-def planned_units(store: Store, seq: str) -> list[tuple[str, str]]:
-    """(stage, unit) of the last run's plan plus every unit directory in the store."""
+def listed_units(store: Store, seq: str) -> dict[tuple[str, str], set[str]]:
+    """(stage, unit) -> the names of the files directly in its directory (_manifest.json,
+    _running.json, _error.json, ...), from one listing of the sequence's work folder: a request
+    per thousand files on S3 instead of two or three per unit."""
+    work = sequence_layout(seq)["work"]
+    units: dict[tuple[str, str], set[str]] = {}
+    for entry in store.list_files(work):
+        parts = entry.path[len(work) + 1:].split("/")
+        if len(parts) >= 3 and parts[0] in STAGE_ORDER:
+            names = units.setdefault((parts[0], parts[1]), set())
+            if len(parts) == 3:
+                names.add(parts[2])
+    return units
+
+
+def planned_units(store: Store, seq: str, listed: Iterable[tuple[str, str]]
+                  ) -> list[tuple[str, str]]:
+    """(stage, unit) of the last run's plan plus every unit the store holds files of."""
     work = sequence_layout(seq)["work"]
     keys: list[str] = []
     if store.exists(f"{work}/{PLAN_FILE}"):
         keys = json.loads(store.read_bytes(f"{work}/{PLAN_FILE}"))
-    keys = ["split/all", *keys]
-    for stage in STAGE_ORDER:
-        keys += [f"{stage}/{unit}" for unit in store.list_dirs(f"{work}/{stage}")]
-    pairs = list(dict.fromkeys(tuple(k.split("/", 1)) for k in keys))
-    return sorted(pairs, key=lambda p: (STAGE_ORDER.index(p[0]) if p[0] in STAGE_ORDER else 99,
-                                        p[1]))
+    pairs = [("split", "all"), *(tuple(k.split("/", 1)) for k in keys), *listed]
+    return sorted(dict.fromkeys(pairs), key=lambda p: (
+        STAGE_ORDER.index(p[0]) if p[0] in STAGE_ORDER else 99, p[1]))
 
 
-def unit_status(store: Store, seq: str, stage: str, unit: str) -> UnitStatus:
-    manifest = read_manifest(store, seq, stage, unit)
-    if manifest is not None:
-        return UnitStatus(stage, unit, DONE, f"{manifest.timing.get('duration_s', 0.0):.1f} s")
-    running = f"{unit_dir(seq, stage, unit)}/{RUNNING_NAME}"
-    if store.exists(running):
-        info = json.loads(store.read_bytes(running))
+def unit_status(store: Store, seq: str, stage: str, unit: str, names: set[str],
+                detailed: bool) -> UnitStatus:
+    """A unit's state from the files its directory holds (`names`); its detail (error line,
+    running host; with `detailed` also a committed unit's duration) read from them."""
+    if MANIFEST_NAME in names:
+        if not detailed:
+            return UnitStatus(stage, unit, DONE)
+        try:
+            manifest = read_manifest(store, seq, stage, unit)
+        except DataError as exc:
+            return UnitStatus(stage, unit, DONE, f"unreadable manifest: {exc.problem}")
+        if manifest is not None:
+            return UnitStatus(stage, unit, DONE,
+                              f"{manifest.timing.get('duration_s', 0.0):.1f} s")
+    if RUNNING_NAME in names:
+        rel = f"{unit_dir(seq, stage, unit)}/{RUNNING_NAME}"
+        info = json.loads(store.read_bytes(rel)) if store.exists(rel) else {}
         since = time.time() - float(info.get("start", time.time()))
         return UnitStatus(stage, unit, RUNNING, f"on {info.get('host')} for {since:.0f} s")
-    error = read_error(store, seq, stage, unit)
+    error = read_error(store, seq, stage, unit) if ERROR_NAME in names else None
     if error is not None:
         return UnitStatus(stage, unit, FAILED, error.get("error", ""))
     return UnitStatus(stage, unit, PENDING)
 
 
-def sequence_status(store: Store, seq: str) -> list[UnitStatus]:
-    return [unit_status(store, seq, stage, unit) for stage, unit in planned_units(store, seq)]
+def sequence_status(store: Store, seq: str, detailed: bool = False) -> list[UnitStatus]:
+    """Every unit's state (one listing, then only the files of failed and running units and,
+    `detailed`, every manifest, read STATUS_READERS at a time)."""
+    listed = listed_units(store, seq)
+    units = planned_units(store, seq, listed)
+    with ThreadPoolExecutor(STATUS_READERS) as pool:
+        return list(pool.map(lambda p: unit_status(store, seq, *p, listed.get(p, set()),
+                                                   detailed), units))
 
 
 def semantics_line(store: Store, seq: str) -> str:
@@ -119,7 +152,7 @@ def main(argv: list[str] | None = None, out: TextIO = sys.stdout) -> int:
         return 1
     incomplete = False
     for seq in seqs:
-        rows = sequence_status(store, seq)
+        rows = sequence_status(store, seq, detailed=args.verbose)
         print_status(rows, seq, args.verbose, out, semantics_line(store, seq))
         print_run_notes(store, seq, out)
         incomplete |= any(r.state != DONE for r in rows)

@@ -186,10 +186,13 @@ class Store:
 
     def fetch_dir(self, rel: str, cache: Path) -> Path:
         """A local directory with the files under `rel`: the directory itself for a local store,
-        else a copy under `cache` (files whose size already matches are not copied again)."""
+        else a copy under `cache` (files whose size already matches are not copied again), named
+        as the remote directory is (a sequence's name is its directory's)."""
         if self.is_local:
             return Path(self.full(rel))
-        target = cache / hashlib.sha256(self.full(rel).encode()).hexdigest()[:16]
+        remote = self.full(rel).rstrip("/")
+        name = remote.rsplit("/", 1)[-1] or "root"
+        target = cache / hashlib.sha256(remote.encode()).hexdigest()[:16] / name
         prefix = rel.strip("/")
         for entry in self.list_files(rel):
             local = target / (entry.path[len(prefix) + 1:] if prefix else entry.path)

@@ -83,7 +83,7 @@ def print_pictures(report: JobReport, out: TextIO) -> None:
     split = report.results.get("split/all")
     source = result.manifest.meta.get("input")
     labelled = split is not None and split.ok and split.manifest.meta.get("has_gt")
-    gt = f" --gt {source}" if labelled and "://" not in source else ""
+    gt = f" --gt {source}" if labelled and source and "://" not in source else ""
     print(f"see the labels over time (Rerun viewer): {python_command()} -m splatlabel.view "
           f"--store {report.store} --sequence {report.seq}{gt}", file=out)
 

@@ -1,4 +1,4 @@
-"""The ``python -m splatlabel.eval`` command line: JSON layout (CONTRACTS.md), tables, report."""
+"""The ``python -m splatlabel.eval`` command line: JSON layout (docs/FORMATS.md), tables, report."""
 
 from __future__ import annotations
 

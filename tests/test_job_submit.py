@@ -7,6 +7,7 @@ machine-wide `ray stop`.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -67,7 +68,10 @@ def stop_cluster(head: subprocess.Popen, temp_dir: str) -> None:
             pass
 
 
-def test_ray_job_submit_demo(tmp_path):
+@pytest.fixture(scope="module")
+def ray_head():
+    """A `ray start --head` cluster of this module (own HOME, temp dir and ports): (the
+    dashboard address, the environment to submit with)."""
     home = tempfile.mkdtemp(prefix="rjh")  # short paths: Ray's unix sockets live below these
     temp_dir = tempfile.mkdtemp(prefix="rjt")
     env = dict(os.environ, HOME=home, RAY_AUTH_MODE="token",
@@ -92,21 +96,46 @@ def test_ray_job_submit_demo(tmp_path):
     try:
         address = f"http://127.0.0.1:{dash}"
         wait_for_dashboard(address, env)
-        out = tmp_path / "store"
-        # point labels only: occupancy runs the same way through the in-process job tests
-        job = submit(address, env, [sys.executable, "jobs/label_sequence.py", "--demo",
-                                    "--out", str(out), "--iterations", DEMO_STEPS,
-                                    "--outputs", "points"])
-        assert job.returncode == 0, job.stdout[-3000:] + job.stderr[-3000:]
-        assert "joined the Ray cluster" in job.stdout  # not an embedded Ray of its own
-        assert "frames labelled: 30" in job.stdout
-        predictions = sorted((out / "sequences" / "00" / "predictions").glob("*.label"))
-        assert len(predictions) == 30
-        assert (out / "work" / "00" / "evaluate" / "all" / "_manifest.json").is_file()
+        yield address, env
     finally:
         stop_cluster(head, temp_dir)
         shutil.rmtree(temp_dir, ignore_errors=True)
         shutil.rmtree(home, ignore_errors=True)
+
+
+def test_ray_job_submit_demo(ray_head, tmp_path):
+    address, env = ray_head
+    out = tmp_path / "store"
+    # point labels only: occupancy runs the same way through the in-process job tests
+    job = submit(address, env, [sys.executable, "jobs/label_sequence.py", "--demo",
+                                "--out", str(out), "--iterations", DEMO_STEPS,
+                                "--outputs", "points"])
+    assert job.returncode == 0, job.stdout[-3000:] + job.stderr[-3000:]
+    assert "joined the Ray cluster" in job.stdout  # not an embedded Ray of its own
+    assert "frames labelled: 30" in job.stdout
+    predictions = sorted((out / "sequences" / "00" / "predictions").glob("*.label"))
+    assert len(predictions) == 30
+    assert (out / "work" / "00" / "evaluate" / "all" / "_manifest.json").is_file()
+
+
+def test_ray_job_submit_real_sequence_with_the_real_segmenter(ray_head, kitti_mini,
+                                                              segmenter_model, tmp_path):
+    """The real sample labelled through `ray job submit` from a real 2D model's soft labels."""
+    address, env = ray_head
+    out = tmp_path / "store"
+    job = submit(address, env, [sys.executable, "jobs/label_sequence.py", "--sequence",
+                                str(kitti_mini), "--out", str(out), "--preset", "tiny",
+                                "--iterations", DEMO_STEPS, "--outputs", "points",
+                                "--semantics", "segmenter", "--segmenter-model",
+                                str(segmenter_model)])
+    assert job.returncode == 0, job.stdout[-3000:] + job.stderr[-3000:]
+    assert "joined the Ray cluster" in job.stdout
+    assert "2D semantics: segmenter (model deeplab_" in job.stdout
+    assert "frames labelled: 10" in job.stdout
+    note = json.loads((out / "sequences" / "00" / "semantics.json").read_text())
+    points = json.loads((out / "work" / "00" / "evaluate" / "all" / "points.json").read_text())
+    assert points["semantics"]["settings"]["model_sha256"] == note["settings"]["model_sha256"]
+    assert points["sets"]["semantickitti19"]["labelled"] == 100.0
 
 
 def submit(address: str, env: dict, entrypoint: list[str]) -> subprocess.CompletedProcess:

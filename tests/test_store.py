@@ -160,6 +160,7 @@ def test_downstream_reads_upstream_files_through_the_store(store, tmp_path):
     assert store.read_bytes("work/00/fake/d/copy.txt") == b"SEED=3"
     local = store.fetch_dir("work/00/fake", tmp_path / "cache")
     assert sorted(p.name for p in local.rglob("*.txt")) == ["copy.txt", "out.txt"]
+    assert local.name == "fake"  # a sequence keeps its name (splatlabel reads it from there)
     whole = store.fetch_dir("", tmp_path / "cache")  # the root (a sequence URI is fetched so)
     assert (whole / "work" / "00" / "fake" / "d" / "copy.txt").read_bytes() == b"SEED=3"
 

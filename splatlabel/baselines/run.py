@@ -1,4 +1,4 @@
-"""Run a baseline over a sequence window and write the evaluator's files (CONTRACTS.md)."""
+"""Run a baseline over a sequence window and write the evaluator's files (docs/FORMATS.md)."""
 
 from __future__ import annotations
 

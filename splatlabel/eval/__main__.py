@@ -1,4 +1,4 @@
-"""``python -m splatlabel.eval points|occupancy|report`` (see CONTRACTS.md, "Command lines").
+"""``python -m splatlabel.eval points|occupancy|report`` (see docs/FORMATS.md, "Command lines").
 
 points:    python -m splatlabel.eval points --gt SEQ --pred DIR [--recall 65.3 47.32] [--json OUT]
 occupancy: python -m splatlabel.eval occupancy --gt SEQ --pred DIR [--json OUT]

@@ -167,7 +167,7 @@ def _finite_or_none(value: float) -> float | None:
 
 
 def evaluate_points(points: EvaluatedPoints, cfg: PointEvalConfig = PointEvalConfig()) -> dict:
-    """The evaluation JSON of CONTRACTS.md ("Evaluation JSON") from gathered points."""
+    """The evaluation JSON (docs/FORMATS.md, "Evaluation JSON") from gathered points."""
     total = int(points.gt19.size)
     ranking = rank_points(points.confidence)
     sets = {name: evaluate_set_selective(points.gt19, points.pred19, points.confidence, name, cfg,

@@ -1,4 +1,4 @@
-"""Prediction files every labeller writes and the evaluator reads (CONTRACTS.md, "Files").
+"""Prediction files every labeller writes and the evaluator reads (docs/FORMATS.md, "Output").
 
 Per sequence output directory ``DIR``:
 

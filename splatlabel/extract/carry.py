@@ -27,48 +27,20 @@ models (frames 0/10/20/30), carving by the frame's own rays took the urban trail
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from splatlabel.extract.config import CarryConfig, ExtractConfig, FreeSpaceConfig
+from splatlabel.extract.config import CarryConfig, ExtractConfig
 from splatlabel.extract.gaussians import transform_points
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.points import usable_gaussians
-from splatlabel.extract.rays import RayBins, nearest_returns
+from splatlabel.geometry.free_space import FreeSpace, free_space, seen_through
 from splatlabel.model.state import GaussianFrameState
 
 StateAt = Callable[[float], GaussianFrameState]  # normalised chunk time -> all Gaussians at t
-
-
-@dataclass(frozen=True)
-class FreeSpace:
-    """Where one sweep's rays passed through empty space at its time."""
-
-    bins: RayBins  # the range image's binning
-    near: np.ndarray  # float32 [n_el, n_az] metres to the nearest return around each bin, 0 = none
-    world_to_lidar: np.ndarray  # float64 [4, 4] world -> the sweep's LiDAR coordinates
-    margin: float  # metres in front of that return a point must lie to count as passed through
-
-    def passed(self, points_world: np.ndarray) -> np.ndarray:
-        """bool [P]: the sweep's rays passed through each world point [P, 3]."""
-        # float32 (about 0.1 mm at 1 km): a chunk's millions of returns are tested per sweep
-        transform = self.world_to_lidar.astype(np.float32)
-        local = np.asarray(points_world, dtype=np.float32) @ transform[:3, :3].T + transform[:3, 3]
-        el, az, rng = self.bins.locate(local)
-        return rng < self.near[el, az] - self.margin
-
-
-def free_space(scan: np.ndarray, pose: np.ndarray, cfg: FreeSpaceConfig) -> FreeSpace | None:
-    """The FreeSpace of a sweep scan [N, >=3] (LiDAR coordinates) with pose [4, 4]
-    LiDAR-to-world; None when carving is switched off."""
-    if not cfg.enabled:
-        return None
-    bins = RayBins(cfg.azimuth_res_deg, cfg.elevation_res_deg)
-    world_to_lidar = np.linalg.inv(np.asarray(pose, dtype=np.float64))
-    return FreeSpace(bins, nearest_returns(scan, bins, cfg.window), world_to_lidar, cfg.margin)
 
 
 @dataclass(frozen=True)
@@ -95,19 +67,6 @@ def owners(state: GaussianFrameState, points_world: np.ndarray, config: ExtractC
         return None
     _, nearest = cKDTree(state.means[rows]).query(points_world, k=1, workers=workers)
     return rows[nearest]
-
-
-def seen_through(points: np.ndarray, frame: np.ndarray,
-                 sweeps: Iterable[tuple[int, FreeSpace]], window: int) -> np.ndarray:
-    """int16 [P]: how many of the sweeps (frame index, FreeSpace), other than its own and at
-    most `window` frames from it, passed through each return points [P, 3] of sweep frame [P].
-    A static surface is rarely seen through; what a moving actor left behind is, by nearly every
-    later sweep. The window keeps the cost linear in the chunk's length."""
-    count = np.zeros(len(points), dtype=np.int16)
-    for index, free in sweeps:
-        rows = np.flatnonzero((np.abs(frame - index) <= window) & (frame != index))
-        count[rows] += free.passed(points[rows])
-    return count
 
 
 def sweep_returns(scans: Sequence[np.ndarray], poses: Sequence[np.ndarray],

@@ -11,6 +11,7 @@ from splatlabel.baselines.voting import VotingConfig
 from splatlabel.data.grid import SSC_GRID, VoxelGrid
 from splatlabel.errors import ConfigError
 from splatlabel.extract.completion import CompletionConfig
+from splatlabel.geometry.free_space import FreeSpaceConfig
 
 
 @dataclass(frozen=True)
@@ -44,21 +45,6 @@ class PointLabelConfig:
     consensus: bool = True  # confidence x the vote weight of voters whose own class wins
     static_mask_threshold: float = 0.5  # motion mask below this: static, tree kept across frames
     static_tolerance: float = 1e-3  # metres a static centre may move before its tree is rebuilt
-
-
-@dataclass(frozen=True)
-class FreeSpaceConfig:
-    """Carried returns that the sweeps saw through are dropped (`splatlabel.extract.carry`)."""
-
-    enabled: bool = True  # False = every return the model keeps still occupies its voxel
-    margin: float = 0.3  # metres a carried return must lie in front of its ray's nearest return
-    azimuth_res_deg: float = 0.2  # ray-bin width (a 1800-step spinning LiDAR's spacing)
-    elevation_res_deg: float = 0.4  # ray-bin height (about a 64-beam sensor's spacing)
-    window: int = 3  # odd; bins around a ray whose nearest return also stops it (grazed edges)
-    transient_sweeps: int = 2  # a still owner's return this many other sweeps saw through is
-    # transient (a moving actor's), kept in its own frame only; 2 tolerates one stray ray
-    sweep_window: int = 20  # frames either side whose sweeps count (cost linear in the
-    # chunk's length instead of quadratic; 10 lost 0.15 IoU on highway, 20 lost 0.07)
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,7 @@ from splatlabel.extract.gaussians import (
 )
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.points import informative_rows, usable_gaussians
-from splatlabel.extract.rays import RayBins, farthest_returns
+from splatlabel.geometry.rays import RayBins, farthest_returns
 from splatlabel.model.state import GaussianFrameState
 
 # Voxel centres converted to angles per slab when judging observation (memory bound).

@@ -1,4 +1,4 @@
-"""Output files of extraction, in the evaluator's formats (CONTRACTS.md, "Files").
+"""Output files of extraction, in the evaluator's formats (docs/FORMATS.md, "Output").
 
 Per sequence output directory ``DIR`` (``<store>/sequences/<seq>/``):
 

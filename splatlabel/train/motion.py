@@ -35,8 +35,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from splatlabel.data.grid import pack_voxel_keys
-from splatlabel.extract.carry import free_space, seen_through
-from splatlabel.extract.config import FreeSpaceConfig
+from splatlabel.geometry.free_space import FreeSpaceConfig, free_space, seen_through
 
 # 27 voxel offsets of a 3x3x3 neighbourhood.
 _NEIGHBOURHOOD = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)

@@ -275,13 +275,15 @@ def _setup(data: ChunkData, config: TrainConfig, device: torch.device, views: Vi
 
 def train_chunk(chunk_data: ChunkData, semantics=None, config: TrainConfig | None = None, *,
                 progress: Progress | None = None, checkpoint_dir: str | Path | None = None,
-                clock: PhaseClock | None = None) -> GaussianModel:
+                clock: PhaseClock | None = None,
+                on_checkpoint: Callable[[int, Path], None] | None = None) -> GaussianModel:
     """Fit the chunk's Gaussians; returns the model (``model.config.sharpness`` = final k).
 
     semantics: None when ``chunk_data.soft_labels`` is filled, else a SemanticSource used with the
     sequence at ``chunk_data.meta['sequence_path']``. progress(step, total, losses) is called
     every ``config.log_every`` steps and at the end. clock: a PhaseClock to read the phases'
-    wall seconds from afterwards.
+    wall seconds from afterwards. on_checkpoint(step, path) is called after each checkpoint is
+    written (the pipeline copies it to its shared store).
     """
     config = config or TrainConfig()
     if chunk_data.soft_labels is None and semantics is not None:
@@ -323,6 +325,8 @@ def train_chunk(chunk_data: ChunkData, semantics=None, config: TrainConfig | Non
         if ckpt is not None and (step + 1) % config.checkpoint_every == 0:
             save_checkpoint(ckpt, _checkpoint_payload(step + 1, model, optimizers, background,
                                                       bg_opt, generator, sstate))
+            if on_checkpoint is not None:
+                on_checkpoint(step + 1, ckpt / CHECKPOINT_NAME)
     clock.lap("steps")
     model.config.sharpness = config.sharpness.at(total, total)
     model.meta["background"] = [float(x) for x in background.detach().cpu()]

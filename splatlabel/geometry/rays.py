@@ -3,7 +3,8 @@
 A spinning LiDAR's returns, binned by azimuth and elevation seen from the sensor, say two things
 about the scene at the sweep's time: space up to the *farthest* return of a bin was observed
 (occupancy's invalid mask), and space well in front of the *nearest* return of a bin was empty
-(free-space carving of returns carried from other sweeps, `splatlabel.extract.carry`).
+(free-space carving of returns carried from other sweeps, `splatlabel.extract.carry`, and the
+seen-through test of the motion initialisation, `splatlabel.train.motion`).
 """
 
 from __future__ import annotations

@@ -10,7 +10,11 @@ import json
 import cv2
 import numpy as np
 import pytest
-from view_labels import write_labels  # tests/ is on sys.path (conftest rootdir)
+from view_labels import (  # tests/ is on sys.path (conftest rootdir)
+    FRAMES,
+    tiny_sequence_in,
+    write_labels,
+)
 
 from splatlabel.classes import index_colors
 from splatlabel.data import open_sequence
@@ -34,17 +38,13 @@ from splatlabel.view.pictures import (
     write_pictures,
 )
 
-FRAMES = 6  # synthetic frames (tiny preset): ground-truth voxels at frames 0 and 5
 MIN_PIXELS = 20  # a colour drawn on purpose covers at least this many pixels
 MIN_SHARE = 0.01  # classes with at least this share of a frame's points must show
 
 
 @pytest.fixture(scope="module")
 def tiny_sequence(tmp_path_factory):
-    from splatlabel.data.synthetic import generate_sequence
-
-    root = tmp_path_factory.mktemp("tiny")
-    return open_sequence(generate_sequence(root, preset="tiny", seed=0, frames=FRAMES))
+    return tiny_sequence_in(tmp_path_factory.mktemp("tiny"))
 
 
 @pytest.fixture(scope="module")

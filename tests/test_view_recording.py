@@ -11,10 +11,13 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from view_labels import write_labels  # tests/ is on sys.path (conftest rootdir)
+from view_labels import (  # tests/ is on sys.path (conftest rootdir)
+    FRAMES,
+    tiny_sequence_in,
+    write_labels,
+)
 
 from splatlabel.classes import index_colors
-from splatlabel.data import open_sequence
 from splatlabel.view.__main__ import main
 from splatlabel.view.labels import (
     decimate,
@@ -26,16 +29,12 @@ from splatlabel.view.palette import class_ids, confidence_bins, error_codes
 from splatlabel.view.pictures import INDEX_FILE, PICTURES_DIR
 from splatlabel.view.recording import VIZ_HINT, RecordingConfig, ViewerMissing, record_sequence
 
-FRAMES = 6  # synthetic frames (tiny preset): ground-truth voxels at frames 0 and 5
 MAX_POINTS = 4000  # points per frame in the test recordings
 
 
 @pytest.fixture(scope="module")
 def tiny_sequence(tmp_path_factory):
-    from splatlabel.data.synthetic import generate_sequence
-
-    root = tmp_path_factory.mktemp("tiny")
-    return open_sequence(generate_sequence(root, preset="tiny", seed=0, frames=FRAMES))
+    return tiny_sequence_in(tmp_path_factory.mktemp("tiny"))
 
 
 @pytest.fixture(scope="module")

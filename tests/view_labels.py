@@ -14,6 +14,15 @@ WRONG_EVERY = 7  # every 7th point (from the second) is labelled road
 ROAD_RAW = 40  # raw SemanticKITTI id of road
 BUILDING_RAW, VEGETATION_RAW = 50, 70  # the labeller calls every building vegetation
 CONFIDENCE_PERIOD = 100  # confidence runs 0.00, 0.01, ... 0.99 along the points
+FRAMES = 6  # synthetic frames (tiny preset): ground-truth voxels at frames 0 and 5
+
+
+def tiny_sequence_in(root: Path):
+    """The view tests' sequence: FRAMES tiny synthetic frames (seed 0) generated under `root`."""
+    from splatlabel.data import open_sequence
+    from splatlabel.data.synthetic import generate_sequence
+
+    return open_sequence(generate_sequence(root, preset="tiny", seed=0, frames=FRAMES))
 
 
 def labelled_raw(seq, i: int) -> np.ndarray:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
 import time
 import zipfile
@@ -36,7 +35,7 @@ from .config import (
     views_enabled,
 )
 from .frames import LEFT_OUT_KEY, bad_frames, without_left_out
-from .stages import CACHE_ENV, PHASES_KEY, StageContext, StageSpec
+from .stages import PHASES_KEY, StageContext, StageSpec, cache_dir
 from .store import local_file, sequence_layout, unit_dir
 
 EVAL_POINTS_FILE = "points.json"  # evaluator JSON (docs/FORMATS.md) of the point labels
@@ -101,7 +100,7 @@ def build_source(sem):
     if sem.source == "oracle":
         return get_source("oracle", noise=sem.oracle_noise, seed=sem.seed)
     if sem.source == "segmenter":  # model and class map may sit in a store (s3://...)
-        cache = Path(os.environ.get(CACHE_ENV, Path.home() / ".cache" / "splatlabel")) / "models"
+        cache = cache_dir("models")
         return get_source("segmenter", model=sem.segmenter_model and local_file(
             sem.segmenter_model, cache), class_map=sem.segmenter_classes and local_file(
             sem.segmenter_classes, cache))
@@ -167,7 +166,7 @@ def checkpoint_key(ctx: StageContext, inputs_digest: str) -> str:
 def checkpoint_dir(key: str) -> Path:
     """A node-local directory that outlives the task, so a retry on the same node resumes its
     training without a download."""
-    return Path(os.environ.get(CACHE_ENV, Path.home() / ".cache" / "splatlabel")) / "ckpt" / key
+    return cache_dir("ckpt", key)
 
 
 def precomputed_semantics(ctx: StageContext, precomputed):

@@ -46,6 +46,14 @@ from .store import RUNNING_NAME, Store, scratch_dir, unit_dir
 HASH_BUFFER_BYTES = 4 << 20  # read size when hashing local output files
 LOG = logging.getLogger("splatlabel.pipeline")
 CACHE_ENV = "SPLATLABEL_CACHE"  # local cache directory for inputs fetched from remote stores
+DEFAULT_CACHE = (".cache", "splatlabel")  # under the home directory, where CACHE_ENV is unset
+
+
+def cache_dir(*parts: str) -> Path:
+    """A directory of this node's cache ($SPLATLABEL_CACHE, else ~/.cache/splatlabel; both read
+    at each call, as a task's environment may set them)."""
+    root = os.environ.get(CACHE_ENV, Path.home().joinpath(*DEFAULT_CACHE))
+    return Path(root).joinpath(*parts)
 
 
 class StageUnavailable(SplatLabelError):
@@ -110,8 +118,7 @@ class StageContext:
     def sequence_dir(self) -> Path:
         """The input sequence as a local directory (remote sequences are cached locally)."""
         seq_store = Store(self.config.sequence)
-        cache = Path(os.environ.get(CACHE_ENV, Path.home() / ".cache" / "splatlabel"))
-        return seq_store.fetch_dir("", cache / "sequences")
+        return seq_store.fetch_dir("", cache_dir("sequences"))
 
     def report(self, kind: str, **values: Any) -> None:
         """Forward a progress event (training iteration/loss, frames extracted) to the actor."""

@@ -362,12 +362,11 @@ def submit(lane: Lane, entrypoint: str) -> str:
 
 
 def wait_job(lane: Lane, job_id: str) -> tuple[str, str]:
-    from ray.job_submission import JobStatus, JobSubmissionClient
+    from ray.job_submission import JobSubmissionClient
 
     client = JobSubmissionClient(lane.dashboard)
     deadline = time.time() + JOB_TIMEOUT_S
-    while (status := client.get_job_status(job_id)) not in (
-            JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.STOPPED):
+    while not (status := client.get_job_status(job_id)).is_terminal():
         assert time.time() < deadline, client.get_job_logs(job_id)[-3000:]
         time.sleep(1.0)
     return status, client.get_job_logs(job_id)
@@ -375,11 +374,11 @@ def wait_job(lane: Lane, job_id: str) -> tuple[str, str]:
 
 def job_ended(lane: Lane, submission_id: str) -> str | None:
     """A submitted job's final status and log tail, None while it has not ended."""
-    from ray.job_submission import JobStatus, JobSubmissionClient
+    from ray.job_submission import JobSubmissionClient
 
     client = JobSubmissionClient(lane.dashboard)
     status = client.get_job_status(submission_id)
-    if status in (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.STOPPED):
+    if status.is_terminal():
         return f"{status}: {client.get_job_logs(submission_id)[-3000:]}"
     return None
 

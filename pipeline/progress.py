@@ -43,7 +43,8 @@ class ProgressActor:
         self.latest_train: dict[str, dict[str, Any]] = {}  # chunk unit -> last train values
 
     def record(self, kind: str, stage: str, unit: str, values: dict[str, Any]) -> None:
-        """One event: kind is "train", "frames", "done" or "failed"."""
+        """One event a running unit sends: kind is "train" or "frames" (unit outcomes come
+        from the driver, in batches: record_units)."""
         self.kind_counts[kind] += 1
         if kind == "train":
             self.latest_train[unit] = dict(values)
@@ -53,10 +54,6 @@ class ProgressActor:
                 self.loss.set(float(values["loss"]), tags)
         elif kind == "frames":
             self.frames.inc(float(values.get("count", 0)), {"seq": self.seq})
-        elif kind == "done":
-            self.units_done.inc(1.0, {"seq": self.seq, "stage": stage})
-        elif kind == "failed":
-            self.units_failed.inc(1.0, {"seq": self.seq, "stage": stage})
 
     def record_units(self, counts: dict[tuple[str, str], int]) -> None:
         """Unit outcomes the driver reports in batches: ("done" | "failed", stage) -> units."""

@@ -32,7 +32,6 @@ class DataConfig:
     lidar_stride: int = 1  # keep every n-th LiDAR point of each sweep
     holdout_every: int = 0  # hold out every n-th frame from image supervision (0 = none)
 
-
     def scale_for(self, width: int) -> float:
         """The resize factor of a camera `width` px wide: image_scale, capped by max_width."""
         if self.max_width is None:

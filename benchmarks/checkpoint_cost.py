@@ -23,33 +23,27 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from suites import shared_data_dir  # noqa: E402
+
 from pipeline.bench_scale import start_moto  # noqa: E402
-from pipeline.config import (  # noqa: E402
-    CheckpointConfig,
-    ChunkingConfig,
-    ExtractConfig,
-    SemanticsConfig,
-    TrainingConfig,
-    tiny_job,
-)
+from pipeline.config import tiny_job  # noqa: E402
 from pipeline.dag import run_job  # noqa: E402
 from pipeline.library import STAGES  # noqa: E402
 from pipeline.stages import StageSpec  # noqa: E402
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti-mini"
+SHARED = shared_data_dir() / "semantickitti-mini"  # $SPLATLABEL_SHARED_DATA or ../shared/data
 TRAIN_STAGES = ("split", "precompute", "train")  # what a checkpoint needs; labelling left out
 
 
 def train_once(sequence: Path, store: str, args: argparse.Namespace) -> dict:
     """One checkpointed training of the sequence's first chunk into `store`: the train
     manifest's phases (checkpoint bytes, copy seconds, steps)."""
-    training = TrainingConfig(args.preset, iterations=args.steps)
-    cfg = tiny_job(str(sequence), store, training=training,
-                   semantics=SemanticsConfig(source="oracle"),
-                   checkpoints=CheckpointConfig(every_steps=args.every, upload_every_s=0.0),
-                   chunking=ChunkingConfig(length_s=args.chunk_length),
-                   extract=ExtractConfig(outputs=("points",), view_check=False, completion=False),
-                   evaluate=False, pictures=False)
+    cfg = tiny_job(str(sequence), store, {
+        "preset": args.preset, "train.optim.steps": args.steps,
+        "train.checkpoint_every": args.every, "checkpoints.upload_every_s": 0.0,
+        "chunking.length_s": args.chunk_length, "outputs.kinds": ("points",),
+        "extract.view_check.enabled": False, "extract.completion.enabled": False,
+        "evaluate": False, "pictures": False})
     stages = {name: STAGES[name] for name in TRAIN_STAGES}
     stages["extract"] = StageSpec("extract", lambda ctx, inputs: {})
     report = run_job(cfg, stages, executor="inline")

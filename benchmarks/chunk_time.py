@@ -4,13 +4,13 @@
                                     [--real SEQ_DIR] [--synthetic-frames 40] [--json OUT]
 
 For each chunk (the first real shared sequence, 10 frames; a generated synthetic urban chunk),
-each training resolution (the preset as it is, and the preset without its `max_width` cap: the
-baseline, measured in the same run) and each thread count, one `train_chunk` with the oracle's
-soft labels (cheap, so the 2D source does not enter the figures) and `--steps` steps. Printed
-per run: the phases' seconds (loading, views, initialisation with motion detection, steps, lifting,
-from `splatlabel.train.trainer.PhaseClock`), seconds per step, the training image size, and
-seconds per chunk-frame with the steps scaled to the preset's full count (so a short run still says
-what a full chunk costs; the scaling is stated in the output).
+each training resolution (the preset as it is, and, where the preset caps the width, the preset
+without its `max_width` cap: the baseline, measured in the same run) and each thread count, one
+`train_chunk` with the oracle's soft labels (cheap, so the 2D source does not enter the figures)
+and `--steps` steps. Printed per run: the phases' seconds (loading, views, initialisation with
+motion detection, steps, lifting, from `splatlabel.train.trainer.PhaseClock`), seconds per step,
+the training image size, and seconds per chunk-frame with the steps scaled to the preset's full
+count (so a short run still says what a full chunk costs; the scaling is stated in the output).
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import torch
+from suites import shared_data_dir
 
 from splatlabel.data import open_sequence
 from splatlabel.data.chunks import split_chunks
@@ -32,7 +33,7 @@ from splatlabel.semantics import get_source
 from splatlabel.train import get_preset, load_chunk_data, train_chunk
 from splatlabel.train.trainer import PhaseClock
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti-mini"
+SHARED = shared_data_dir() / "semantickitti-mini"  # $SPLATLABEL_SHARED_DATA or ../shared/data
 REAL_DEFAULT = SHARED / "sequences" / "00"
 PHASES = ("views", "init", "steps", "lift")
 
@@ -85,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     full_steps = preset.optim.steps
     short = dataclasses.replace(preset, optim=dataclasses.replace(preset.optim, steps=args.steps))
     uncapped = dataclasses.replace(short, data=dataclasses.replace(short.data, max_width=None))
+    # the uncapped baseline only where the preset caps the width (else it is the same run)
+    variants = [("preset", short)] + ([("no max_width", uncapped)]
+                                      if short.data.max_width is not None else [])
     with tempfile.TemporaryDirectory() as tmp:
         synthetic = generate_sequence(Path(tmp), preset="urban", seed=0,
                                       frames=args.synthetic_frames)
@@ -94,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{full_steps} steps")
         for threads in (int(t) for t in args.threads.split(",")):
             for kind, (seq, chunk) in chunks.items():
-                for label, config in (("preset", short), ("no max_width", uncapped)):
+                for label, config in variants:
                     run = timed_run(seq, chunk, config, threads)
                     run["per_chunk_frame_s"] = per_frame(run, full_steps)
                     name = f"{kind}, {label}, {threads} thread(s)"

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from suites import shared_data_dir
 
 from splatlabel.classes import SEMANTICKITTI19, raw_to_index
 from splatlabel.data import open_sequence
@@ -34,7 +35,7 @@ from splatlabel.eval.points import (
 from splatlabel.eval.tables import markdown_table
 
 SUITE_SEQUENCES = {"kitti-00": "00", "kitti-01": "01", "kitti-04": "04", "kitti-07": "07"}
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti-mini"
+SHARED = shared_data_dir() / "semantickitti-mini"  # $SPLATLABEL_SHARED_DATA or ../shared/data
 DISTANCE_EDGES = (0.0, 10.0, 20.0, 40.0, np.inf)  # metres from the sensor
 LABELLERS = {"2D input": "projection", "voting": "voting", "SplatLabel": "store-seed0"}
 

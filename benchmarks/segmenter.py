@@ -21,13 +21,14 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from suites import shared_data_dir
 
 from splatlabel.classes import SEMANTICKITTI19
 from splatlabel.data import open_sequence
 from splatlabel.eval.semantics2d import PixelSamples, agreement, visible_labelled
 from splatlabel.semantics import get_source
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "semantickitti-mini"
+SHARED = shared_data_dir() / "semantickitti-mini"  # $SPLATLABEL_SHARED_DATA or ../shared/data
 CAMS = (2, 3)
 REPORTED = ("road", "sidewalk", "building", "vegetation", "terrain", "car", "parking", "trunk")
 

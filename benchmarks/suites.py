@@ -2,7 +2,8 @@
 
 A suite lists its scenes (synthetic preset + seed + frame count, or a shared real sequence), the
 labellers compared on them, and how SplatLabel is run (job preset, training seeds for the variance
-over seeds, chunking). The ablation variants and the issue's targets live here too.
+over seeds, chunking). The ablation variants, the issues' targets and the degradation rule of the
+ablations live here too; :mod:`splatlabel.eval.verdicts` applies them.
 """
 
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from splatlabel.eval.verdicts import DegradeRule, RealTargets, SyntheticTargets
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 LABELLERS = ("projection", "voting", "splatlabel")  # every labeller the harness knows
@@ -95,7 +98,7 @@ class AblationVariant:
     """One row of the paper's ablation table: a job run with extra command-line flags."""
 
     name: str  # row name in the report
-    flags: tuple[str, ...]  # extra arguments of jobs/label_sequence.py; flags[0] must be offered
+    flags: tuple[str, ...]  # extra arguments of jobs/label_sequence.py
     retrains: bool = True  # False: only extraction changes; the full run's trained store is reused
 
 
@@ -151,8 +154,7 @@ KITTI_REAL = Suite(
 
 SUITES: dict[str, Suite] = {s.name: s for s in (SMOKE, STANDARD, KITTI_MINI, KITTI_REAL)}
 
-# The paper's ablation table. Flags follow TrainConfig.ablation / the extract geometry filter; a
-# variant whose first flag jobs/label_sequence.py --help does not offer is reported as not run.
+# The paper's ablation table. Flags follow TrainConfig.ablation / the extract geometry filter.
 ABLATIONS: tuple[AblationVariant, ...] = (
     AblationVariant("hard labels", ("--ablation", "hard_labels")),
     AblationVariant("−virtual depth", ("--ablation", "no_virtual_depth")),
@@ -166,27 +168,13 @@ ABLATIONS: tuple[AblationVariant, ...] = (
 )
 
 
-@dataclass(frozen=True)
-class Targets:
-    """What "the method works" means (issue 9), checked on suite means."""
+# What "the method works" means on scenes with exact ground truth (issue 9), on suite means.
+TARGETS = SyntheticTargets(augrc_ratio_max=0.8, miou_gain_min=6.0, trail_fraction_max=0.05)
 
-    augrc_ratio_max: float = 0.8  # SplatLabel AUGRC(All) <= this x voting's
-    miou_gain_min: float = 6.0  # SplatLabel mIoU@65.3 >= voting's + this many points
-    trail_fraction_max: float = 0.05  # "trail metric near zero": trail voxels / actor voxels
-    degrade_min: float = 0.1  # an ablation "degrades" a metric by at least this (points)
+# What "SplatLabel wins on real data" means (issue 18), on means over the sequences.
+REAL_TARGETS = RealTargets(augrc_ratio_max=0.85, miou_gain_min=3.0)
 
-
-TARGETS = Targets()
-
-
-@dataclass(frozen=True)
-class RealTargets:
-    """What "SplatLabel wins on real data" means (issue 18), on means over the sequences."""
-
-    augrc_ratio_max: float = 0.85  # SplatLabel AUGRC(all) <= this x voting's
-    miou_gain_min: float = 3.0  # SplatLabel mIoU-19(all) >= voting's + this many points
-    # and: camera-domain mIoU-19 >= the 2D input's own mIoU-19 (no worse than its input), and
-    # soft labels beat hard ones on AUGRC or mIoU@65.3 by more than the seed spread
-
-
-REAL_TARGETS = RealTargets()
+# An ablation degrades a metric when its change for the worse exceeds 2 seed stds of the full run
+# (a paired change is the difference of two trainings, std ~1.4 seed stds: seed noise alone passes
+# about once in 13) and is at least 0.1 points (a std over 2-3 seeds can come out near zero).
+DEGRADE_RULE = DegradeRule(seed_k=2.0, floor=0.1)

@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .config import ClusterConfig, JobConfig, TrainingConfig, tiny_job
+from .config import JobConfig, tiny_job
 
 
 def label_digest(store: Path, seq: str = "00") -> str:
@@ -32,8 +32,8 @@ def label_digest(store: Path, seq: str = "00") -> str:
 
 
 def job(seq: str, store: Path, iterations: int | None, num_cpus: int) -> JobConfig:
-    return tiny_job(seq, str(store), training=TrainingConfig(preset="tiny", iterations=iterations),
-                    cluster=ClusterConfig(num_cpus=num_cpus))
+    steps = {} if iterations is None else {"train.optim.steps": iterations}
+    return tiny_job(seq, str(store), steps | {"cluster.num_cpus": num_cpus})
 
 
 def timed(cfg: JobConfig, executor: str) -> tuple[float, object]:

@@ -41,19 +41,13 @@ from typing import Any
 
 import numpy as np
 
-from .config import (
-    ChunkingConfig,
-    ClusterConfig,
-    ExtractConfig,
-    JobConfig,
-    SemanticsConfig,
-    VerifyConfig,
-)
+from splatlabel.data.chunks import ChunkConfig
+
+from .config import JobConfig, build_job
 from .stages import StageContext, StageSpec
 from .store import sequence_layout, unit_dir
 
 FRAME_RATE_HZ = 10.0  # KITTI's LiDAR rate: frame times of the simulated sequence
-OVERLAP_FRAMES = 10  # ChunkingConfig's default overlap
 FRAME_FILES = {  # labelling units, per frame (sequences/<seq>/...): bytes on the KITTI sample
     "predictions/{}.label": 491_060, "confidence/{}.bin": 491_060,
     "voxels/{}.label": 4_194_304, "voxels/{}.invalid": 262_144,
@@ -156,11 +150,9 @@ def make_sequence(root: Path, frames: int) -> Path:
 def job_config(seq: Path, store: str, frames_per_chunk: int, num_cpus: int) -> JobConfig:
     """The job: chunks of `frames_per_chunk` frames with the default overlap and batch size;
     --verify size, what `auto` checks on a full-size store (over 2 GiB, or on S3)."""
-    return JobConfig(sequence=str(seq), store=store, semantics=SemanticsConfig(source="oracle"),
-                     chunking=ChunkingConfig(length_s=(frames_per_chunk - 0.5) / FRAME_RATE_HZ,
-                                             overlap_frames=OVERLAP_FRAMES),
-                     extract=ExtractConfig(), verify=VerifyConfig(mode="size"),
-                     cluster=ClusterConfig(num_cpus=num_cpus))
+    return build_job({"sequence": str(seq), "store": store, "semantics.source": "oracle",
+                      "chunking.length_s": (frames_per_chunk - 0.5) / FRAME_RATE_HZ,
+                      "verify.mode": "size", "cluster.num_cpus": num_cpus})
 
 
 class RssSampler:
@@ -304,7 +296,8 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     from .dag import connect_ray
 
     root = Path(args.root or tempfile.mkdtemp(prefix="splatlabel-scale-"))
-    frames = args.chunks * (args.frames_per_chunk - OVERLAP_FRAMES) + OVERLAP_FRAMES
+    overlap = ChunkConfig.overlap_frames  # the default overlap the job uses
+    frames = args.chunks * (args.frames_per_chunk - overlap) + overlap
     seq = make_sequence(root / "input", frames)
     server, store = start_moto() if args.s3 else (None, str(root / "store"))
     cfg = job_config(seq, store, args.frames_per_chunk, args.num_cpus)

@@ -1,7 +1,7 @@
 """Training checkpoints in the shared store, so that a chunk retried on another node resumes.
 
 The trainer writes `checkpoint.pt` into a node-local directory every N steps
-(splatlabel.train.trainer; `CheckpointConfig.every_steps`) and resumes from it when present. A
+(splatlabel.train.trainer; `train.checkpoint_every`) and resumes from it when present. A
 reclaimed spot worker takes that directory with it, so each checkpoint is also offered to a
 `CheckpointUploader`, which copies it into the store beside the train unit in a background
 thread (training goes on), one copy at a time, the first one and then at most one per

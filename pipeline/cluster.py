@@ -21,7 +21,7 @@ from pathlib import Path
 
 from splatlabel.errors import SplatLabelError
 
-from .config import ClusterConfig
+from .settings import ClusterConfig
 
 RAY_JOB_ENV = "RAY_JOB_ID"  # set by `ray job submit` in the entrypoint's environment
 RAY_ADDRESS_ENV = "RAY_ADDRESS"  # Ray's own variable; `ray job submit` sets it to the GCS

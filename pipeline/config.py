@@ -1,187 +1,133 @@
-"""Job configuration of the pipeline: nested dataclasses, presets, stable hashes for manifests."""
+"""The job's configuration tree: the library's configs composed with the pipeline's own.
+
+`JobConfig` holds the library's dataclasses (`ChunkConfig`, `SemanticsConfig`, `TrainConfig`,
+`ExtractConfig`) as they are, so each default is declared once, in the library; the pipeline adds
+only what the library has no notion of (which outputs, batching, checkpoints, cluster, resume).
+`build_job` resolves a job from dotted-path values (a YAML file, the command line); `dump_job`
+writes the resolved tree that `build_job` reads back unchanged. Stage hashes for the manifests:
+`stage_config_hash`.
+"""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import hashlib
 import json
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import yaml
+
+from splatlabel.data.chunks import ChunkConfig
 from splatlabel.errors import ConfigError
-from splatlabel.semantics.oracle import DEFAULT_NOISE, DEFAULT_SEED
+from splatlabel.extract.config import DEFAULT as EXTRACT_DEFAULT
+from splatlabel.extract.config import ExtractConfig, with_voxel_size
+from splatlabel.semantics.config import SemanticsConfig
+from splatlabel.semantics.config import validate as validate_semantics
+from splatlabel.train.config import TrainConfig, get_preset
+from splatlabel.utils.configtree import coerce, flatten, to_plain, with_values
 
-# names splatlabel.semantics.get_source knows; none is a default: a job names its 2D source
-SEMANTIC_SOURCES = ("segmenter", "sam3", "oracle", "parquet")
-OUTPUT_KINDS = ("points", "occupancy")  # what the extract stage can write
-OCCUPANCY_GEOMETRIES = ("lidar", "gaussians")  # splatlabel.extract OccupancyConfig.geometry
-TRAIN_PRESETS = ("tiny", "small", "default")  # names of splatlabel.train.PRESETS the CLI offers
-# The paper's training ablations: field names of splatlabel.train.config.AblationConfig.
-TRAIN_ABLATIONS = ("hard_labels", "no_virtual_depth", "no_gated_mask", "no_coupled_lifespan")
-VERIFY_MODES = ("auto", "size", "sha256")  # how a re-run checks committed files (VerifyConfig)
+from .settings import (
+    OUTPUT_KINDS,
+    VERIFY_MODES,
+    CheckpointConfig,
+    ClusterConfig,
+    JobOutputConfig,
+    LockConfig,
+    VerifyConfig,
+)
 
-
-@dataclass(frozen=True)
-class ChunkingConfig:
-    """How a sequence is cut into chunks (splatlabel.data.chunks.split_chunks)."""
-
-    length_s: float = 20.0  # chunk length in seconds of sequence time
-    overlap_frames: int = 10  # frames shared by consecutive chunks (stitched afterwards)
-
-
-@dataclass(frozen=True)
-class SemanticsConfig:
-    """Which 2D soft-semantics source feeds training, and its options."""
-
-    source: str | None = None  # one of SEMANTIC_SOURCES; required (the oracle reads the GT)
-    segmenter_model: str | None = None  # .tflite segmentation model (source "segmenter")
-    segmenter_classes: str | None = None  # its class map file; None = the shipped Cityscapes map
-    sam3_checkpoint: str | None = None  # local directory with SAM 3 weights (source "sam3")
-    oracle_noise: str = DEFAULT_NOISE  # noise preset of the oracle source: clean | realistic | hard
-    parquet_store: str | None = None  # precomputed logits store URI (source "parquet")
-    seed: int = DEFAULT_SEED  # seed of the source's noise model
-
-
-@dataclass(frozen=True)
-class TrainingConfig:
-    """Chunk training (splatlabel.train.train_chunk)."""
-
-    preset: str = "default"  # name in splatlabel.train.PRESETS
-    seed: int = 0  # training seed; training is deterministic for a seed
-    iterations: int | None = None  # overrides the preset's iteration count when set
-    resume: bool = True  # a retried chunk resumes from its latest checkpoint, on its node or in
-    # the store (off: retrain from step 0)
-    ablations: tuple[str, ...] = ()  # switched-on training ablations, names in TRAIN_ABLATIONS
-
-
-@dataclass(frozen=True)
-class CheckpointConfig:
-    """Training checkpoints (pipeline/checkpoints.py): written on the training node every
-    `every_steps` and copied into the store, so that a chunk retried on another node (a reclaimed
-    spot worker) resumes from the latest copy. A resume is bit-identical, so none of it changes
-    results or enters a stage hash."""
-
-    every_steps: int | None = None  # steps between checkpoints; None = the training preset's
-    # checkpoint_every (default 1000, tiny and small 200)
-    upload_every_s: float = 300.0  # a checkpoint is copied into the store when this long has
-    # passed since the last copy began (the first always; 0 = every one); copies run beside
-    # training, one at a time, so a preemption loses at most this plus `every_steps` of work
-    upload: bool = True  # copy checkpoints into the store (off: node-local only)
-
-
-@dataclass(frozen=True)
-class ExtractConfig:
-    """Label extraction per frame batch (splatlabel.extract)."""
-
-    outputs: tuple[str, ...] = OUTPUT_KINDS  # which outputs to write, subset of OUTPUT_KINDS
-    voxel_size: float = 0.2  # occupancy voxel edge in metres (0.2 = the SSC grid)
-    frames_per_batch: int = 8  # frames per extract task (tasks of one chunk run in parallel)
-    keep_probabilities: bool = False  # also write per-point probabilities as Parquet
-    geometry_filter: bool = True  # False = the paper's "- geometry filter" ablation
-    view_check: bool = True  # confidence cross-checked with the chunk's 2D soft labels
-    completion: bool = True  # points no camera saw labelled from LiDAR geometry (else the
-    # Gaussians' nearest-informed fallback)
-    occupancy_geometry: str = "lidar"  # "lidar" (chunk LiDAR kept by the model) or "gaussians"
-
-    def __post_init__(self) -> None:
-        if self.occupancy_geometry not in OCCUPANCY_GEOMETRIES:
-            raise ConfigError(f"occupancy_geometry must be one of {OCCUPANCY_GEOMETRIES}, "
-                              f"got {self.occupancy_geometry!r}")
-
-
-@dataclass(frozen=True)
-class ClusterConfig:
-    """How tasks are placed; none of it changes results, so none of it enters stage hashes."""
-
-    address: str | None = None  # Ray address; None = "auto" under `ray job submit`, else embedded
-    connect_timeout_s: float = 10.0  # seconds a Ray address (flag, RAY_ADDRESS, Ray's address
-    # file) has to answer before the job exits naming it; a stale address would hang for minutes
-    num_cpus: int | None = None  # CPUs of an embedded Ray (None = all)
-    train_gpus: float | None = None  # GPUs per train task; None = 1 if the cluster has GPUs, else 0
-    train_cpus: int | None = None  # CPUs (torch threads) per train task; None = the largest
-    # node's CPUs shared among the chunks to train, so a lone chunk uses the whole machine
-    max_retries: int = 3  # retries of a task after a system failure (killed worker, lost node)
-
-
-@dataclass(frozen=True)
-class VerifyConfig:
-    """How a re-run checks a committed unit's files against its manifest before skipping it
-    (a mismatch recomputes the unit); none of it changes results."""
-
-    mode: str = "auto"  # one of VERIFY_MODES: size (sizes only), sha256 (sizes and content),
-    # auto (sha256 on a local store holding at most hash_limit_bytes, else sizes)
-    hash_limit_bytes: int = 2 << 30  # auto: the largest local store hashed on every re-run
-    # (sha256 of the 192 MB demo store: 0.24-0.88 s on the loaded 2-core dev machine)
-
-
-@dataclass(frozen=True)
-class LockConfig:
-    """The lock that lets one driver at a time run a sequence of a store (pipeline/lock.py)."""
-
-    wait: bool = False  # wait for a running driver to end (then resume) instead of refusing
-    lease_s: float = 60.0  # a driver whose heartbeat is older than this is judged dead
-    poll_s: float = 2.0  # how often a waiting driver looks at the lock again
+DEFAULT_PRESET = "small"  # the training preset a job starts from: the one the CPU benchmarks
+# measured on the synthetic and the real sequences (benchmarks/README.md)
+STAGE_HASHES_KEY = "stage_hashes"  # written beside the tree in config.yaml; not read back
+# The training fields that change no result (logging, checkpoint cadence: a resume is
+# bit-identical), left out of the train stage's hash.
+TRAIN_UNHASHED = ("log_every", "checkpoint_every")
+VOXEL_SIZE_KEY = "voxel_size"  # a value, not a field: sets extract.occupancy.grid's voxel size
+VOXEL_SIZE_DOC = "occupancy voxel edge in metres; the grid keeps its extent (SSC grid: 0.2)"
 
 
 @dataclass(frozen=True)
 class JobConfig:
     """Everything one `label_sequence` run needs."""
 
-    sequence: str  # input sequence directory or URI (.../sequences/<seq>)
-    store: str  # output store URI: local path or s3://bucket/prefix
-    chunking: ChunkingConfig = field(default_factory=ChunkingConfig)  # chunk cutting
+    sequence: str | None = None  # input sequence directory or URI (.../sequences/<seq>)
+    store: str | None = None  # output store URI: local path or s3://bucket/prefix
+    preset: str = DEFAULT_PRESET  # training preset (tiny, small, default) the `train` settings
+    # start from; values set in a config file or on the command line replace the preset's
+    chunking: ChunkConfig = field(default_factory=ChunkConfig)  # chunk cutting
     semantics: SemanticsConfig = field(default_factory=SemanticsConfig)  # 2D soft labels
-    training: TrainingConfig = field(default_factory=TrainingConfig)  # chunk training
+    train: TrainConfig | None = None  # chunk training (None = a copy of the preset)
+    extract: ExtractConfig = EXTRACT_DEFAULT  # label extraction
+    outputs: JobOutputConfig = field(default_factory=JobOutputConfig)  # what is written
     checkpoints: CheckpointConfig = field(default_factory=CheckpointConfig)  # training resume
-    extract: ExtractConfig = field(default_factory=ExtractConfig)  # label extraction
     cluster: ClusterConfig = field(default_factory=ClusterConfig)  # task placement
+    verify: VerifyConfig = field(default_factory=VerifyConfig)  # checks before a skip
+    lock: LockConfig = field(default_factory=LockConfig)  # one driver per store and sequence
     evaluate: bool = True  # evaluate against ground truth when the sequence has labels
     pictures: bool = True  # draw PNGs of the labels in sequences/<seq>/pictures/ (~4 s a run)
     force: bool = False  # recompute every stage even when its manifest matches
     only_chunks: tuple[int, ...] | None = None  # restrict the run to these chunk indices
     skip_bad_frames: bool = False  # leave unreadable frames out (listed in the summary, status
     # and evaluation) instead of failing the chunks that hold them
-    verify: VerifyConfig = field(default_factory=VerifyConfig)  # checks before a skip
-    lock: LockConfig = field(default_factory=LockConfig)  # one driver per store and sequence
 
     def __post_init__(self) -> None:
-        validate(self)
+        if self.train is None:
+            object.__setattr__(self, "train", get_preset(self.preset))
+
+
+# The --demo and the tests' tiny jobs: the `tiny` preset, oracle semantics, 1 s chunks
+# (3 chunks for 30 frames at 10 Hz).
+TINY_JOB = {"preset": "tiny", "semantics.source": "oracle", "chunking.length_s": 1.0,
+            "chunking.overlap_frames": 2, "outputs.frames_per_batch": 4}
+
+
+def build_job(values: Mapping[str, Any], base: Mapping[str, Any] | None = None) -> JobConfig:
+    """The job of dotted-path (or nested) `values` over `base` values over the defaults, checked.
+    The `train` settings start from the preset the values name; every other value then replaces
+    its default. ConfigError names an unknown key and the nearest valid one."""
+    merged = flatten(base or {}) | flatten(values)
+    preset = merged.pop("preset", DEFAULT_PRESET)
+    voxel_size = merged.pop(VOXEL_SIZE_KEY, None)
+    cfg = with_values(JobConfig(preset=preset), merged)
+    if voxel_size is not None:
+        size = coerce(voxel_size, float, VOXEL_SIZE_KEY)
+        if size <= 0:
+            raise ConfigError(f"voxel size must be > 0 m, got {size}")
+        cfg = dataclasses.replace(cfg, extract=with_voxel_size(cfg.extract, size))
+    validate(cfg)
+    return cfg
+
+
+def tiny_job(sequence: str, store: str, values: Mapping[str, Any] | None = None,
+             **fields: Any) -> JobConfig:
+    """A TINY_JOB over `sequence` into `store`, with dotted-path `values` and top-level `fields`
+    (tests, benchmarks, --demo)."""
+    return build_job({"sequence": sequence, "store": store, **(values or {}), **fields}, TINY_JOB)
 
 
 def validate(cfg: JobConfig) -> None:
-    """Raise ConfigError on values no stage could use."""
+    """Raise ConfigError on values no stage could use (the library configs check their own)."""
+    if not cfg.sequence or not cfg.store:
+        raise ConfigError("a job needs a sequence and a store: --sequence DIR_OR_URI --out STORE")
     if cfg.chunking.length_s <= 0:
         raise ConfigError(f"chunk length must be > 0 s, got {cfg.chunking.length_s}")
     if cfg.chunking.overlap_frames < 0:
         raise ConfigError(f"chunk overlap must be >= 0 frames, got {cfg.chunking.overlap_frames}")
-    if cfg.semantics.source is None:
-        raise ConfigError(f"name the 2D semantic source: --semantics {'|'.join(SEMANTIC_SOURCES)}"
-                          " (oracle reads the ground truth: benchmarks only)")
-    if cfg.semantics.source not in SEMANTIC_SOURCES:
-        raise ConfigError(f"semantics source {cfg.semantics.source!r} not in {SEMANTIC_SOURCES}")
-    if cfg.semantics.source == "segmenter" and not cfg.semantics.segmenter_model:
-        raise ConfigError("--semantics segmenter needs --segmenter-model FILE.tflite")
-    if cfg.semantics.source == "sam3" and not cfg.semantics.sam3_checkpoint:
-        raise ConfigError("--semantics sam3 needs --sam3-checkpoint DIR (local SAM 3 weights)")
-    if cfg.semantics.source == "parquet" and not cfg.semantics.parquet_store:
-        raise ConfigError("--semantics parquet needs --parquet-store URI (precomputed logits)")
-    unknown_ablations = set(cfg.training.ablations) - set(TRAIN_ABLATIONS)
-    if unknown_ablations:
-        raise ConfigError(f"unknown ablation(s) {sorted(unknown_ablations)}; known: "
-                          f"{TRAIN_ABLATIONS}")
-    unknown = set(cfg.extract.outputs) - set(OUTPUT_KINDS)
-    if unknown or not cfg.extract.outputs:
+    validate_semantics(cfg.semantics)
+    unknown = set(cfg.outputs.kinds) - set(OUTPUT_KINDS)
+    if unknown or not cfg.outputs.kinds:
         raise ConfigError(f"outputs must be a non-empty subset of {OUTPUT_KINDS}, got "
-                          f"{cfg.extract.outputs}")
-    if cfg.extract.voxel_size <= 0:
-        raise ConfigError(f"voxel size must be > 0 m, got {cfg.extract.voxel_size}")
+                          f"{cfg.outputs.kinds}")
+    if cfg.outputs.frames_per_batch < 1:
+        raise ConfigError(f"frames per batch must be >= 1, got {cfg.outputs.frames_per_batch}")
     if cfg.cluster.train_cpus is not None and cfg.cluster.train_cpus < 1:
         raise ConfigError(f"--train-cpus must be >= 1, got {cfg.cluster.train_cpus}")
-    if cfg.extract.frames_per_batch < 1:
-        raise ConfigError(f"frames per batch must be >= 1, got {cfg.extract.frames_per_batch}")
     validate_running(cfg)
 
 
@@ -192,9 +138,9 @@ def validate_running(cfg: JobConfig) -> None:
         raise ConfigError(f"--connect-timeout must be > 0 s, got {cfg.cluster.connect_timeout_s}")
     if cfg.verify.mode not in VERIFY_MODES:
         raise ConfigError(f"--verify must be one of {VERIFY_MODES}, got {cfg.verify.mode!r}")
-    if cfg.checkpoints.every_steps is not None and cfg.checkpoints.every_steps < 1:
+    if cfg.train.checkpoint_every < 1:
         raise ConfigError(f"--checkpoint-every must be >= 1 step, got "
-                          f"{cfg.checkpoints.every_steps}")
+                          f"{cfg.train.checkpoint_every}")
     if cfg.checkpoints.upload_every_s < 0:
         raise ConfigError(f"--checkpoint-upload-s must be >= 0 s, got "
                           f"{cfg.checkpoints.upload_every_s}")
@@ -203,107 +149,81 @@ def validate_running(cfg: JobConfig) -> None:
                           f"{cfg.lock.poll_s}")
 
 
-def to_jsonable(value: Any) -> Any:
-    """Dataclasses and tuples as plain JSON values (dict keys sorted later by the hash)."""
-    if dataclasses.is_dataclass(value):
-        return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, (list, tuple)):
-        return [to_jsonable(v) for v in value]
-    if isinstance(value, dict):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
-    return value
+def dump_job(cfg: JobConfig, hashes: Mapping[str, str] | None = None) -> str:
+    """The resolved tree as YAML (every settable value; `build_job` reads it back unchanged),
+    with the stage hashes it produced when given."""
+    tree = to_plain(cfg)
+    if hashes:
+        tree[STAGE_HASHES_KEY] = dict(hashes)
+    return yaml.safe_dump(tree, sort_keys=False, default_flow_style=False, width=100)
+
+
+def read_config_file(path: str) -> dict[str, Any]:
+    """The values of a YAML (or JSON) config file; ConfigError naming the file otherwise."""
+    try:
+        values = yaml.safe_load(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
+    if not isinstance(values, dict):
+        raise ConfigError(f"config file {path} must hold a mapping of settings")
+    values.pop(STAGE_HASHES_KEY, None)  # what the run produced, not a setting
+    return values
 
 
 def stable_hash(value: Any) -> str:
     """sha256 of the canonical JSON form of a (dataclass) value: same settings, same hash."""
-    text = json.dumps(to_jsonable(value), sort_keys=True, separators=(",", ":"))
+    text = json.dumps(to_plain(value), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-def library_extract_config(settings: ExtractConfig):
-    """splatlabel.extract's config for the job's extraction settings: the library's defaults with
-    the job's voxel size, probability output, occupancy geometry, geometry filter, view check and
-    completion switch."""
-    from splatlabel.extract import DEFAULT, with_voxel_size
-
-    config = with_voxel_size(DEFAULT, settings.voxel_size)
-    points = dataclasses.replace(config.points, keep_probs=settings.keep_probabilities)
-    occupancy = dataclasses.replace(config.occupancy, geometry=settings.occupancy_geometry)
-    view_check = dataclasses.replace(config.view_check, enabled=settings.view_check)
-    completion = dataclasses.replace(config.completion,
-                                     enabled=config.completion.enabled and settings.completion)
-    return dataclasses.replace(config, points=points, occupancy=occupancy, view_check=view_check,
-                               completion=completion, geometry_filter=settings.geometry_filter)
-
-
-def library_train_config(training: TrainingConfig):
-    """splatlabel.train's TrainConfig for the job's training settings: the named preset with the
-    job's seed, step override and ablation switches."""
-    from splatlabel.train.config import get_preset
-
-    config = dataclasses.replace(get_preset(training.preset), seed=training.seed)
-    if training.iterations is not None:
-        config = dataclasses.replace(
-            config, optim=dataclasses.replace(config.optim, steps=training.iterations))
-    if training.ablations:
-        switches = {name: True for name in training.ablations}
-        config = dataclasses.replace(
-            config, ablation=dataclasses.replace(config.ablation, **switches))
-    return config
 
 
 def views_enabled(cfg: JobConfig) -> bool:
     """Whether the job runs the per-chunk `views` stage: the view check and the geometric
     completion of unseen points only concern point labels, so it is needed when point labels
-    are written and the resolved library config has either on."""
-    config = library_extract_config(cfg.extract)
-    return ("points" in cfg.extract.outputs
-            and (config.view_check.enabled or config.completion.enabled))
+    are written and either is on."""
+    return ("points" in cfg.outputs.kinds
+            and (cfg.extract.view_check.enabled or cfg.extract.completion.enabled))
 
 
 def transients_enabled(cfg: JobConfig) -> bool:
     """Whether the job runs the per-chunk `transients` stage: the free-space count only sorts the
     carried LiDAR returns of LiDAR-based occupancy, so it is needed when occupancy is written
-    from the returns and the resolved library config has free-space carving on."""
-    config = library_extract_config(cfg.extract)
-    return ("occupancy" in cfg.extract.outputs and config.occupancy.geometry == "lidar"
-            and config.carry.free_space.enabled)
+    from the returns with free-space carving on."""
+    return ("occupancy" in cfg.outputs.kinds and cfg.extract.occupancy.geometry == "lidar"
+            and cfg.extract.carry.carve_free_space)
+
+
+def hashed_training(cfg: JobConfig) -> dict[str, Any]:
+    """The training settings a trained model depends on (TRAIN_UNHASHED left out)."""
+    tree = to_plain(cfg.train)
+    return {k: v for k, v in tree.items() if k not in TRAIN_UNHASHED}
 
 
 def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
     """The part of the config a stage's output depends on; only that enters its manifest hash.
 
-    Keeping the parts separate means a changed voxel size re-runs extraction, not training. The
-    train, views, transients and extract stages also hash the library configs they resolve to, so
-    a store made before a change of a preset or of the library's defaults is redone, not resumed
-    as done.
+    Keeping the parts separate means a changed voxel size re-runs extraction, not training.
     """
     def labelling() -> dict[str, Any]:
-        return {"extract": dataclasses.replace(cfg.extract, frames_per_batch=0),
-                "library": library_extract_config(cfg.extract)}
+        return {"extract": cfg.extract, "outputs": cfg.outputs.kinds}
 
-    def transients() -> dict[str, Any]:
-        # the count reads the kept returns (stride) and the sweeps' free space, nothing else
-        carry = library_extract_config(cfg.extract).carry
-        return {"stride": carry.stride, "free_space": carry.free_space}
-
-    # built lazily: resolving the library configs (a preset deep copy) only for the stage asked
     parts: dict[str, Callable[[], dict[str, Any]]] = {
-        # the frame check only when on, so stores made before it keep their split hash
+        # the frame check only when on, so stores made without it keep their split hash
         "split": lambda: {"chunking": cfg.chunking} | (
             {"skip_bad_frames": True} if cfg.skip_bad_frames else {}),
-        # the preset fixes the training cameras and resolution the soft labels are stored at;
-        # the model and class map files enter by content, so replacing either recomputes
-        "precompute": lambda: {"semantics": cfg.semantics, "preset": cfg.training.preset,
+        # the soft labels are stored at the training cameras and resolution; the model and
+        # class map files enter by content, so replacing either recomputes
+        "precompute": lambda: {"semantics": cfg.semantics, "data": cfg.train.data,
                                **semantics_files(cfg.semantics)},
-        "train": lambda: {"training": dataclasses.replace(cfg.training, resume=True),
-                          "library": library_train_config(cfg.training)},
-        # the views vote with the library's voting settings through the training cameras, and
-        # fit the completion of the points they never saw
-        "views": lambda: {"voting": library_extract_config(cfg.extract).view_check.voting,
-                          "cams": library_train_config(cfg.training).data.cams,
+        "train": lambda: {"train": hashed_training(cfg)},
+        # the views vote with the voting settings through the training cameras, and fit the
+        # completion of the points they never saw
+        "views": lambda: {"voting": cfg.extract.view_check.voting, "cams": cfg.train.data.cams,
                           **completion_settings(cfg)},
-        "transients": transients,
+        # the count reads the kept returns (stride) and the sweeps' free space, nothing else
+        "transients": lambda: {"stride": cfg.extract.carry.stride,
+                               "free_space": cfg.extract.carry.free_space},
         "extract": labelling,
         "stitch": labelling,  # the same settings label the overlap frames
         "evaluate": dict,
@@ -311,13 +231,12 @@ def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
     }
     if stage not in parts:
         raise ConfigError(f"unknown stage {stage!r}")
-    return to_jsonable(parts[stage]())
+    return to_plain(parts[stage]())
 
 
 def completion_settings(cfg: JobConfig) -> dict[str, Any]:
-    """The completion settings when it is on (nothing otherwise, so stores made before it
-    existed keep their views hashes when it is off)."""
-    completion = library_extract_config(cfg.extract).completion
+    """The completion settings when it is on (nothing otherwise)."""
+    completion = cfg.extract.completion
     return {"completion": completion} if completion.enabled else {}
 
 
@@ -360,16 +279,14 @@ def stage_config_hash(cfg: JobConfig, stage: str) -> str:
     return stable_hash(stage_settings(cfg, stage))
 
 
-def tiny_job(sequence: str, store: str, **overrides: Any) -> JobConfig:
-    """Preset: the `tiny` training preset, oracle semantics, 1 s chunks (tests, benchmark, --demo:
-    3 chunks for 30 frames at 10 Hz)."""
-    base = JobConfig(
-        sequence=sequence, store=store,
-        chunking=ChunkingConfig(length_s=1.0, overlap_frames=2),
-        semantics=SemanticsConfig(source="oracle"),
-        training=TrainingConfig(preset="tiny"),
-        extract=ExtractConfig(frames_per_batch=4))
-    return dataclasses.replace(base, **overrides)
+def stage_hashes(cfg: JobConfig, stages: tuple[str, ...]) -> dict[str, str]:
+    """stage -> its config hash, for the stages named."""
+    return {stage: stage_config_hash(cfg, stage) for stage in stages}
+
+
+def training_copy(cfg: JobConfig) -> TrainConfig:
+    """A deep copy of the job's training config, safe for a stage to modify."""
+    return copy.deepcopy(cfg.train)
 
 
 def picture_settings(cfg: JobConfig) -> dict[str, Any]:

@@ -30,9 +30,10 @@ from splatlabel.errors import DataError
 
 from .config import (
     JobConfig,
-    VerifyConfig,
+    dump_job,
     stable_hash,
     stage_config_hash,
+    stage_hashes,
     transients_enabled,
     views_enabled,
 )
@@ -53,6 +54,7 @@ from .manifest import (
     settings_match,
 )
 from .progress import ProgressDisplay, start_progress_actor
+from .settings import VerifyConfig
 from .stages import (
     StageSpec,
     missing_requirement,
@@ -62,6 +64,7 @@ from .stages import (
     task_gpus,
 )
 from .status import (
+    CONFIG_FILE,  # the run's resolved settings and stage hashes, under work/<seq>/
     PLAN_FILE,  # written under work/<seq>/ once the chunks are known
     SEMANTICS_NOTE,  # the 2D source's description, beside the labels
 )
@@ -69,7 +72,7 @@ from .store import Store, sequence_layout
 
 SPLIT_UNIT = "all"  # unit name of the single split, evaluate and pictures units
 MANIFEST_READERS = 16  # committed manifests read at once before the skip checks (S3: each
-# read is a round trip, so one after another they made a resume of 10k units slow)
+# read is a round trip, so reading them one after another makes a large resume slow)
 INLINE_ARG_BYTES = 100 * 1024  # Ray's max_direct_call_object_size: larger values go through
 # the object store
 REPORT_EVERY_S = 0.5  # the longest the progress actor's unit counters lag while units settle
@@ -117,7 +120,7 @@ def plan_chunk_units(split_meta: dict[str, Any], cfg: JobConfig) -> list[UnitPla
     chunks = {c["index"]: c for c in split_meta["chunks"]}
     views, transients = views_enabled(cfg), transients_enabled(cfg)
     units = [u for c in chunks.values() for u in chunk_units(c, views, transients)]
-    labelling = labelling_units(split_meta, chunks, cfg.extract.frames_per_batch, views,
+    labelling = labelling_units(split_meta, chunks, cfg.outputs.frames_per_batch, views,
                                 transients)
     units += labelling
     if split_meta.get("has_gt") and cfg.evaluate and cfg.only_chunks is None:
@@ -327,7 +330,7 @@ class RayExecutor:
 
     def report(self, result: UnitResult) -> None:
         """Count the outcome for the progress actor; sent in batches (an actor call per unit
-        cost the driver a millisecond each), at least every REPORT_EVERY_S while units settle
+        costs the driver time on every unit), at least every REPORT_EVERY_S while units settle
         and whenever the driver is about to wait."""
         self.unreported[("done" if result.ok else "failed", result.stage)] += 1
         if time.monotonic() - self.reported_at >= REPORT_EVERY_S:
@@ -361,7 +364,7 @@ class RayExecutor:
 class ReadyQueue:
     """The units of a plan whose inputs are all settled, handed out in plan order; a unit joins
     when its last input settles. Reverse edges, because scanning every waiting unit after each
-    settled one cost units x inputs per unit: quadratic in the plan's size."""
+    settled one would cost units x inputs per unit: quadratic in the plan's size."""
 
     def __init__(self, plan: list[UnitPlan], settled: Container[str]):
         self.plan = plan
@@ -586,7 +589,7 @@ def take_committed(sched: Scheduler, units: list[UnitPlan]) -> None:
     """Units outside --only-chunks count as their committed manifest, or block their dependants."""
     for u in units:
         m = read_manifest(sched.store, sched.seq, u.stage, u.unit)
-        ok = m is not None and m.config_hash == stage_config_hash(sched.cfg, u.stage)
+        ok = m is not None and m.config_hash == sched.config_hash(u.stage)
         sched.results[u.key] = (UnitResult(u.stage, u.unit, SKIPPED, manifest=m) if ok else
                                 UnitResult(u.stage, u.unit, BLOCKED,
                                            error="not committed and not in --only-chunks"))
@@ -631,12 +634,16 @@ def run_locked(cfg: JobConfig, stages: dict[str, StageSpec], executor: str, stre
                semantics: dict[str, Any] | None, lock: DriverLock) -> JobReport:
     """The run of `run_job` once this driver holds the store's lock of the sequence."""
     seq, store = lock.seq, lock.store
+    hashes = stage_hashes(cfg, tuple(stages))  # recorded with the config, used by the skip checks
+    store.write_bytes(f"{sequence_layout(seq)['work']}/{CONFIG_FILE}",
+                      dump_job(cfg, hashes).encode())
     if semantics is not None:
         store.write_bytes(f"{sequence_layout(seq)['outputs']}/{SEMANTICS_NOTE}",
                           json.dumps(semantics, sort_keys=True, indent=1).encode())
     execu = InlineExecutor() if executor == "inline" else RayExecutor(seq)
     sched = Scheduler(cfg, seq, store, stages, execu, faults=FaultPlan.from_env(),
-                      extra_inputs={"sequence": sequence_fingerprint(cfg.sequence)}, lock=lock)
+                      extra_inputs={"sequence": sequence_fingerprint(cfg.sequence)}, lock=lock,
+                      config_hashes=hashes)
     sched.display = ProgressDisplay(total=1, stream=stream)
     sched.run([UnitPlan("split", SPLIT_UNIT, {})])
     split = sched.results[f"split/{SPLIT_UNIT}"]

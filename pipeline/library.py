@@ -28,10 +28,9 @@ from .checkpoints import (
     restore_latest,
 )
 from .config import (
-    library_extract_config,
-    library_train_config,
     stable_hash,
     stage_config_hash,
+    training_copy,
     views_enabled,
 )
 from .frames import LEFT_OUT_KEY, bad_frames, without_left_out
@@ -63,19 +62,18 @@ def split_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     --skip-bad-frames every frame is read first and the unreadable ones are left out (listed in
     the meta, which every later unit receives): the chunks cover the remaining frames."""
     from splatlabel.data import open_sequence
-    from splatlabel.data.chunks import split_chunks
+    from splatlabel.data.chunks import chunks_for
 
     seq = open_sequence(ctx.sequence_dir())
     left_out = bad_frames(seq) if ctx.config.skip_bad_frames else []
     seq = without_left_out(seq, left_out)
-    chunks = split_chunks(seq.times, ctx.config.chunking.length_s,
-                          ctx.config.chunking.overlap_frames)
+    chunks = chunks_for(seq.times, ctx.config.chunking)
     gt_dir = seq.path / "labels"
     meta = {"frames": list(seq.frame_ids), "holders": frame_holders(chunks, len(seq)),
             "cameras": list(seq.cameras),
             "chunks": [{"index": c.index, "start": c.start, "stop": c.stop} for c in chunks],
             "has_gt": gt_dir.is_dir() and any(gt_dir.glob("*.label"))}
-    return meta | ({LEFT_OUT_KEY: left_out} if left_out else {})  # absent: digest as before
+    return meta | ({LEFT_OUT_KEY: left_out} if left_out else {})  # absent: digest unchanged
 
 
 def open_run_sequence(ctx: StageContext):
@@ -126,8 +124,8 @@ def describe_semantics(sem) -> dict[str, Any]:
 
 
 def train_preset(ctx: StageContext):
-    """The TrainConfig of the job (see pipeline.config.library_train_config)."""
-    return library_train_config(ctx.config.training)
+    """The job's TrainConfig (a copy the stage may modify)."""
+    return training_copy(ctx.config)
 
 
 def training_scale(seq, config) -> float:
@@ -209,18 +207,16 @@ def train_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
 
 def checkpointed_training(ctx: StageContext, data, config, inputs_digest: str, progress,
                           clock) -> tuple[Any, dict[str, Any]]:
-    """train_chunk with checkpoints every CheckpointConfig.every_steps, copied into the store
+    """train_chunk with checkpoints every `train.checkpoint_every` steps, copied into the store
     (pipeline/checkpoints.py) so that a retry on any node resumes from the newest: (the model,
     where it resumed from and what was copied, for the manifest's timing)."""
     from splatlabel.train import train_chunk
 
     settings = ctx.config.checkpoints
-    if settings.every_steps is not None:
-        config = dataclasses.replace(config, checkpoint_every=settings.every_steps)
     key = checkpoint_key(ctx, inputs_digest)
     local, shared = checkpoint_dir(key), CheckpointStore(ctx.store, ctx.seq, ctx.unit, key)
     resumed: dict[str, Any] = {}
-    if ctx.config.training.resume:
+    if settings.resume:
         shared.clear_other_keys()
         resumed = restore_latest(shared, local)
     else:
@@ -244,8 +240,8 @@ def drop_training_checkpoints(ctx: StageContext) -> None:
 
 
 def extract_config(ctx: StageContext):
-    """splatlabel.extract's config for the job (see pipeline.config.library_extract_config)."""
-    return library_extract_config(ctx.config.extract)
+    """splatlabel.extract's config of the job."""
+    return ctx.config.extract
 
 
 def chunk_part(ctx: StageContext, seq, info: dict[str, int], inputs: dict, config):
@@ -264,10 +260,10 @@ def chunk_part(ctx: StageContext, seq, info: dict[str, int], inputs: dict, confi
     poses = seq.poses[chunk.start:chunk.stop]
     support = support_from_scans(scans, poses, config.filter) if config.geometry_filter else None
     lidar = None
-    if "occupancy" in ctx.config.extract.outputs and config.occupancy.geometry == "lidar":
+    if "occupancy" in ctx.config.outputs.kinds and config.occupancy.geometry == "lidar":
         times = [chunk.normalised_time(i) for i in frames]
         counts = None  # without free-space carving carried_lidar counts nothing
-        if config.carry.free_space.enabled:  # with the branch's test: transients_enabled
+        if config.carry.carve_free_space:  # with the branch's test: transients_enabled
             counts = stored_transients(ctx, inputs, info["index"],
                                        dict(zip(frames, scans, strict=True)), config.carry.stride)
         lidar = carried_lidar(model.state_at, times, list(frames), scans, poses, config, support,
@@ -355,7 +351,7 @@ def read_view_labels(path: Path, where: str, jobs: list) -> list:
 def views_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     """The camera views' class of every point of the chunk's frames (splatlabel.extract.
     view_labels), voted once per chunk: the voxel map spans all its frames, so computing it per
-    extract batch repeated the same pass. It votes with the soft labels the chunk was trained on
+    extract batch would repeat the same pass. It votes with the soft labels the chunk was trained on
     (its precompute output, which holds the training cameras only)."""
     from splatlabel.extract import view_labels
 
@@ -399,7 +395,7 @@ def write_completion(ctx: StageContext, base: str, seq, labels: Mapping[int, np.
 def transients_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     """How many of the chunk's other sweeps saw through each of its kept returns (splatlabel.
     extract.transient_counts), counted once per chunk: it needs no model, so it runs beside
-    training, and counting it in every extract task repeated the chunk's costliest pass."""
+    training, and counting it in every extract task would repeat the chunk's costliest pass."""
     from splatlabel.extract import transient_counts
 
     seq = open_run_sequence(ctx)
@@ -470,8 +466,8 @@ def label_frames_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
         jobs = with_view_labels(ctx, jobs, inputs)
     summaries = extract_frames(
         StitchedStates(parts, config), jobs, ctx.output_dir(outputs), config, support=None,
-        points="points" in ctx.config.extract.outputs,
-        occupancy="occupancy" in ctx.config.extract.outputs)
+        points="points" in ctx.config.outputs.kinds,
+        occupancy="occupancy" in ctx.config.outputs.kinds)
     ctx.collect(outputs)
     ctx.report("frames", count=len(summaries))
     return {"frames": ctx.params["frames"],
@@ -486,7 +482,7 @@ def evaluate_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     pred_dir = ctx.store.fetch_dir(sequence_layout(ctx.seq)["outputs"], ctx.workdir / "pred")
     base = unit_dir(ctx.seq, "evaluate", ctx.unit)
     table: dict[str, Any] = {}
-    if "points" in ctx.config.extract.outputs:
+    if "points" in ctx.config.outputs.kinds:
         scores = evaluate_points(gather_points(seq, pred_dir))
         scores["semantics"] = describe_semantics(ctx.config.semantics)
         scores |= left_out_scores(ctx)
@@ -495,7 +491,7 @@ def evaluate_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
                       if name in scores["sets"]})
         table.update({f"points {name} AUGRC": scores["sets"][name]["augrc"] for name in TABLE_SETS
                       if name in scores["sets"]})
-    if "occupancy" in ctx.config.extract.outputs and occupancy_gt(seq):
+    if "occupancy" in ctx.config.outputs.kinds and occupancy_gt(seq):
         from splatlabel.eval import evaluate_occupancy
 
         scores = evaluate_occupancy(seq, pred_dir)
@@ -523,8 +519,8 @@ def ssc_occupancy(cfg) -> bool:
     """Whether the run writes the SSC grid (`voxels/`), the one the pictures show."""
     from splatlabel.data.grid import SSC_GRID
 
-    return ("occupancy" in cfg.extract.outputs
-            and np.isclose(cfg.extract.voxel_size, SSC_GRID.voxel_size))
+    return ("occupancy" in cfg.outputs.kinds
+            and np.isclose(cfg.extract.occupancy.grid.voxel_size, SSC_GRID.voxel_size))
 
 
 def fetch_picture_labels(ctx: StageContext, seq, frames) -> Path:
@@ -558,7 +554,7 @@ def pictures_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
 
     seq = open_run_sequence(ctx)
     labelled = labelled_positions(inputs)
-    points = labelled if "points" in ctx.config.extract.outputs else []
+    points = labelled if "points" in ctx.config.outputs.kinds else []
     frames = choose_frames(seq, points, labelled if ssc_occupancy(ctx.config) else [])
     rel = f"{sequence_layout(ctx.seq)['outputs']}/{PICTURES_DIR}"
     uri = ctx.config.sequence

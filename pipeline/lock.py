@@ -35,7 +35,7 @@ from typing import TextIO
 
 from splatlabel.errors import SplatLabelError
 
-from .config import LockConfig
+from .settings import LockConfig
 from .store import Store, sequence_layout
 
 LOCK_FOLDER = "_driver"  # under work/<seq>/: the claim files

@@ -49,8 +49,8 @@ class Manifest:
     def digest(self) -> str:
         """Identity of the content (files and meta): a unit recomputed under new settings that
         writes the same bytes keeps its digest, so its dependants stay valid and are skipped.
-        Computed once: every dependant's skip check asks for it, and a split of 40k frames
-        takes 30 ms to serialise (a manifest is never changed once made)."""
+        Computed once: every dependant's skip check asks for it, and the split of a long
+        sequence is costly to serialise (a manifest is never changed once made)."""
         body = {"seq": self.seq, "stage": self.stage, "unit": self.unit, "files": self.files,
                 "meta": self.meta, "version": self.version}
         text = json.dumps(body, sort_keys=True, separators=(",", ":"))

@@ -189,10 +189,9 @@ def limit_threads_to_task_cpus() -> int:
     """Give torch as many threads as the Ray task holds CPUs, and return that number.
 
     Ray runs as many tasks on a node as it has CPUs. If each task takes every core (or inherits a
-    larger OMP_NUM_THREADS), they wait on each other's threads: two tiny chunks trained side by
-    side on 2 cores took 5x as long each as one alone (the demo under `ray job submit`). torch is
-    not imported here (a fresh worker would pay for it in stages that never use it): the
-    variable sets a later import, set_num_threads an earlier one.
+    larger OMP_NUM_THREADS), they wait on each other's threads and each runs many times slower
+    than it would alone. torch is not imported here (a fresh worker would pay for it in stages
+    that never use it): the variable sets a later import, set_num_threads an earlier one.
     """
     import ray
 

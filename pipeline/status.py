@@ -11,19 +11,23 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TextIO
 
+import yaml
+
 from splatlabel.errors import DataError
 from splatlabel.eval.predictions import SEMANTICS_NOTE  # in sequences/<seq>/: the 2D source
 
-from .config import LockConfig
 from .frames import LEFT_OUT_KEY, left_out_lines
 from .lock import current_driver
 from .manifest import read_error, read_manifest
+from .settings import LockConfig
 from .store import ERROR_NAME, MANIFEST_NAME, RUNNING_NAME, Store, sequence_layout, unit_dir
 
 STAGE_ORDER = ("split", "precompute", "train", "views", "transients", "extract", "stitch",
                "evaluate", "pictures")  # as planned per chunk, then labelling
 DONE, RUNNING, FAILED, PENDING = "done", "running", "failed", "pending"  # states status shows
 PLAN_FILE = "_plan.json"  # same name as pipeline.dag.PLAN_FILE (kept here: no Ray import)
+CONFIG_FILE = "config.yaml"  # the last run's resolved settings (`--config` reads it back)
+HASH_SHOWN = 12  # leading hex digits of a stage hash that status prints
 STATUS_READERS = 16  # unit files read at once (on S3 each read is a round trip)
 
 
@@ -125,6 +129,24 @@ def print_status(rows: list[UnitStatus], seq: str, verbose: bool, out: TextIO,
             print(f"  {r.stage}/{r.unit}: {r.state} {r.detail}".rstrip(), file=out)
 
 
+def print_config(store: Store, seq: str, out: TextIO, full: bool) -> None:
+    """Where the last run's resolved settings are, its preset and stage hashes; with `full`,
+    the whole file."""
+    rel = f"{sequence_layout(seq)['work']}/{CONFIG_FILE}"
+    if not store.exists(rel):
+        print("  config: not recorded", file=out)
+        return
+    text = store.read_bytes(rel).decode()
+    if full:
+        print(f"  config ({rel}):", file=out)
+        print("".join(f"    {line}\n" for line in text.splitlines()), end="", file=out)
+        return
+    tree = yaml.safe_load(text)
+    hashes = " ".join(f"{k}={v[:HASH_SHOWN]}" for k, v in tree.get("stage_hashes", {}).items())
+    print(f"  config: {rel} (preset {tree.get('preset')}; --config re-runs it)", file=out)
+    print(f"  stage hashes: {hashes}", file=out)
+
+
 def print_run_notes(store: Store, seq: str, out: TextIO) -> None:
     """The driver running the sequence (if any) and the frames its split left out."""
     driver = current_driver(store, seq, LockConfig.lease_s)
@@ -144,6 +166,8 @@ def main(argv: list[str] | None = None, out: TextIO = sys.stdout) -> int:
     parser.add_argument("--out", required=True, help="store URI (local path or s3://bucket/prefix)")
     parser.add_argument("--sequence", action="append", help="sequence name(s); default: all")
     parser.add_argument("-v", "--verbose", action="store_true", help="list every unit")
+    parser.add_argument("--config", action="store_true", help="print each sequence's resolved "
+                        "settings (work/<seq>/config.yaml) in full")
     args = parser.parse_args(argv)
     store = Store(args.out)
     seqs = args.sequence or store.list_dirs("work")
@@ -154,6 +178,7 @@ def main(argv: list[str] | None = None, out: TextIO = sys.stdout) -> int:
     for seq in seqs:
         rows = sequence_status(store, seq, detailed=args.verbose)
         print_status(rows, seq, args.verbose, out, semantics_line(store, seq))
+        print_config(store, seq, out, args.config)
         print_run_notes(store, seq, out)
         incomplete |= any(r.state != DONE for r in rows)
     return 1 if incomplete else 0

@@ -203,7 +203,7 @@ class Store:
 
 @functools.lru_cache(maxsize=4)
 def s3_client(boto3, endpoint: str | None):
-    """One boto3 S3 client per endpoint (making one takes a tenth of a second)."""
+    """One boto3 S3 client per endpoint (making one is slow beside a request)."""
     return boto3.client("s3", endpoint_url=endpoint)
 
 

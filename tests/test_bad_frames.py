@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.config import ExtractConfig, TrainingConfig, tiny_job
+from pipeline.config import tiny_job
 from pipeline.dag import plan_chunk_units, run_job
 from pipeline.frames import LEFT_OUT_KEY, bad_frames
 from pipeline.library import STAGES, open_run_sequence
@@ -116,9 +116,8 @@ STAGES_UNDER_TEST = {
 
 
 def job_on(seq: Path, store: Path, **overrides):
-    return tiny_job(str(seq), str(store), extract=ExtractConfig(outputs=("points",),
-                                                                frames_per_batch=4),
-                    pictures=False, **overrides)
+    return tiny_job(str(seq), str(store), {"outputs.kinds": ("points",)}, pictures=False,
+                    **overrides)
 
 
 def labelled(store: Path) -> list[str]:
@@ -194,8 +193,8 @@ def test_real_stages_label_around_an_undecodable_image(synthetic_urban, tmp_path
     shutil.copytree(synthetic_urban, seq)
     image = seq / "image_2" / "000012.png"
     image.write_bytes(bytes(image.stat().st_size))
-    cfg = tiny_job(str(seq), str(tmp_path / "store"), skip_bad_frames=True,
-                   training=TrainingConfig("tiny", iterations=5))
+    cfg = tiny_job(str(seq), str(tmp_path / "store"), {"train.optim.steps": 5},
+                   skip_bad_frames=True)
     report = run_job(cfg, executor="inline")
     assert report.exit_code == 0, [(r.key, r.error) for r in report.failed]
     out = tmp_path / "store" / "sequences" / "00"

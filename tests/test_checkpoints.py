@@ -15,13 +15,7 @@ from pipeline.checkpoints import (
     restore_latest,
     write_local_step,
 )
-from pipeline.config import (
-    CheckpointConfig,
-    ChunkingConfig,
-    ExtractConfig,
-    TrainingConfig,
-    tiny_job,
-)
+from pipeline.config import tiny_job
 from pipeline.manifest import DONE, FAILED
 from pipeline.stages import CACHE_ENV, StageSpec
 from pipeline.store import Store
@@ -126,12 +120,11 @@ def training_stages(crash_at: int | None) -> dict[str, StageSpec]:
 
 def train_job(seq: Path, store: Path):
     """One chunk, 30 tiny steps, a checkpoint every 10 steps, each copied into the store."""
-    return tiny_job(str(seq), str(store), training=TrainingConfig("tiny", iterations=30),
-                    checkpoints=CheckpointConfig(every_steps=10, upload_every_s=0.0),
-                    chunking=ChunkingConfig(length_s=100.0, overlap_frames=2),
-                    extract=ExtractConfig(frames_per_batch=10, outputs=("points",),
-                                          view_check=False, completion=False),
-                    evaluate=False, pictures=False)
+    return tiny_job(str(seq), str(store), {
+        "train.optim.steps": 30, "train.checkpoint_every": 10, "checkpoints.upload_every_s": 0.0,
+        "chunking.length_s": 100.0, "outputs.frames_per_batch": 10, "outputs.kinds": ("points",),
+        "extract.view_check.enabled": False, "extract.completion.enabled": False},
+        evaluate=False, pictures=False)
 
 
 def test_a_retry_on_another_node_resumes_from_the_store_to_the_same_model(tmp_path, monkeypatch):

@@ -97,10 +97,10 @@ SCRIPT = """
 import sys, time
 sys.path.insert(0, {repo!r})
 import ray
-from pipeline.config import ClusterConfig, JobConfig, SemanticsConfig
+from pipeline.config import build_job
 from pipeline.dag import connect_ray
-cfg = JobConfig(sequence="s", store="o", semantics=SemanticsConfig(source="oracle"),
-                cluster=ClusterConfig(num_cpus=1))
+cfg = build_job({{"sequence": "s", "store": "o", "semantics.source": "oracle",
+                  "cluster.num_cpus": 1}})
 started = time.monotonic()
 print(connect_ray(cfg), ray.get_runtime_context().gcs_address, flush=True)
 ray.shutdown()

@@ -159,7 +159,6 @@ def test_carried_returns_the_frame_sees_through_are_dropped():
     kept = lidar_at(lidar, state, 1, DEFAULT, free)
     assert as_set(kept) == {(19.85, 0.0, 0.0), (30.0, 0.0, 0.0), (0.0, 8.0, 0.0)}
     assert len(lidar_at(lidar, state, 1, DEFAULT)) == 4  # no carving without the free space
-    assert free_space(wall, EYE, FreeSpaceConfig(enabled=False)) is None
 
 
 def test_the_frames_own_returns_are_never_carved():
@@ -191,7 +190,7 @@ def test_returns_later_sweeps_saw_through_are_transient():
     assert as_set(lidar_at(lidar, state, 1, DEFAULT)) == {(20.0, 0.0, 0.0)}  # no trail
     lenient = replace(DEFAULT, carry=CarryConfig(free_space=FreeSpaceConfig(transient_sweeps=3)))
     assert len(lidar_at(lidar, state, 1, lenient)) == 3
-    off = replace(DEFAULT, carry=CarryConfig(free_space=FreeSpaceConfig(enabled=False)))
+    off = replace(DEFAULT, carry=CarryConfig(carve_free_space=False))
     assert carried_lidar(lambda t: state, [0.0, 0.5, 1.0], [0, 1, 2], scans, [EYE] * 3,
                          off).seen_through is None
 
@@ -287,7 +286,7 @@ def test_real_static_scene_keeps_every_sweep_and_covers_the_input_occupancy(kitt
     _, first = np.unique(np.floor(world[labelled] / 0.3).astype(np.int64), axis=0,
                          return_index=True)
     state = gaussian_set(world[labelled][first], classes[labelled][first], scale=0.15)
-    uncarved = replace(DEFAULT, carry=CarryConfig(free_space=FreeSpaceConfig(enabled=False)))
+    uncarved = replace(DEFAULT, carry=CarryConfig(carve_free_space=False))
     lidar = carried_lidar(lambda t: state, [0.0, 0.5, 1.0], frames, scans, seq.poses[:3],
                           uncarved)
     kept = lidar_at(lidar, state, 0, uncarved)

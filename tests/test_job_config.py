@@ -1,4 +1,5 @@
-"""The job's ablation options reach the trainer and extraction configs, and enter stage hashes."""
+"""The job's configuration tree: its values reach the trainer and extraction, and only the
+stages they concern re-run (stage hashes)."""
 
 from __future__ import annotations
 
@@ -8,85 +9,82 @@ from types import SimpleNamespace
 
 import pytest
 
-from pipeline.config import (
-    ExtractConfig,
-    JobConfig,
-    SemanticsConfig,
-    TrainingConfig,
-    stage_config_hash,
-)
+from pipeline.config import build_job, stage_config_hash
 from pipeline.library import extract_config, train_preset
 from splatlabel.errors import ConfigError
 
 
-def job(**kwargs) -> JobConfig:
-    kwargs.setdefault("semantics", SemanticsConfig(source="oracle"))
-    return JobConfig(sequence="seq", store="store", **kwargs)
+def job(values: dict | None = None, **fields):
+    """A job over a placeholder sequence and store, oracle semantics, with dotted `values`."""
+    return build_job({"sequence": "seq", "store": "store", "semantics.source": "oracle",
+                      **(values or {}), **fields})
+
+
+def trained(cfg):
+    return train_preset(SimpleNamespace(config=cfg))
+
+
+def extracted(cfg):
+    return extract_config(SimpleNamespace(config=cfg))
 
 
 def test_training_ablations_switch_the_train_config():
-    cfg = job(training=TrainingConfig(preset="tiny", ablations=("hard_labels", "no_gated_mask")))
-    config = train_preset(SimpleNamespace(config=cfg))
+    cfg = job({"preset": "tiny", "train.ablation.hard_labels": True,
+               "train.ablation.no_gated_mask": True})
+    config = trained(cfg)
     assert config.ablation.hard_labels and config.ablation.no_gated_mask
     assert not config.ablation.no_virtual_depth and not config.ablation.no_coupled_lifespan
-    full = train_preset(SimpleNamespace(config=job(training=TrainingConfig(preset="tiny"))))
-    assert not any(dataclasses.asdict(full.ablation).values())
+    assert not any(dataclasses.asdict(trained(job({"preset": "tiny"})).ablation).values())
 
 
 def test_geometry_filter_switch_reaches_extraction():
-    off = extract_config(SimpleNamespace(config=job(extract=ExtractConfig(geometry_filter=False))))
-    on = extract_config(SimpleNamespace(config=job()))
-    assert on.geometry_filter and not off.geometry_filter
+    assert extracted(job()).geometry_filter
+    assert not extracted(job({"extract.geometry_filter": False})).geometry_filter
 
 
 def test_occupancy_geometry_reaches_extraction_and_only_its_hash():
-    from pipeline.config import OCCUPANCY_GEOMETRIES
-    from splatlabel.extract.config import OCCUPANCY_GEOMETRIES as LIBRARY_GEOMETRIES
-
-    assert OCCUPANCY_GEOMETRIES == LIBRARY_GEOMETRIES  # the job's list must not drift
-    ellipsoids = job(extract=ExtractConfig(occupancy_geometry="gaussians"))
-    assert extract_config(SimpleNamespace(config=ellipsoids)).occupancy.geometry == "gaussians"
-    assert extract_config(SimpleNamespace(config=job())).occupancy.geometry == "lidar"
+    ellipsoids = job({"extract.occupancy.geometry": "gaussians"})
+    assert extracted(ellipsoids).occupancy.geometry == "gaussians"
+    assert extracted(job()).occupancy.geometry == "lidar"
     assert stage_config_hash(job(), "extract") != stage_config_hash(ellipsoids, "extract")
     assert stage_config_hash(job(), "train") == stage_config_hash(ellipsoids, "train")
-    with pytest.raises(ConfigError, match="occupancy_geometry"):
-        ExtractConfig(occupancy_geometry="voxels")
+    with pytest.raises(ConfigError, match="occupancy.geometry"):
+        job({"extract.occupancy.geometry": "voxels"})
 
 
 def test_ablations_change_only_their_stage_hash():
-    base, ablated = job(), job(training=TrainingConfig(ablations=("no_virtual_depth",)))
+    base, ablated = job(), job({"train.ablation.no_virtual_depth": True})
     assert stage_config_hash(base, "train") != stage_config_hash(ablated, "train")
     assert stage_config_hash(base, "split") == stage_config_hash(ablated, "split")
-    unfiltered = job(extract=ExtractConfig(geometry_filter=False))
+    unfiltered = job({"extract.geometry_filter": False})
     assert stage_config_hash(base, "extract") != stage_config_hash(unfiltered, "extract")
     assert stage_config_hash(base, "train") == stage_config_hash(unfiltered, "train")
     # overlap frames are labelled with the same settings: a changed setting redoes them too
     assert stage_config_hash(base, "stitch") != stage_config_hash(unfiltered, "stitch")
 
 
-def test_unknown_ablation_is_rejected():
-    with pytest.raises(ConfigError, match="unknown ablation"):
-        job(training=TrainingConfig(ablations=("no_such_thing",)))
+def test_an_unknown_key_is_an_error_naming_the_nearest_valid_one():
+    with pytest.raises(ConfigError, match="no_such_thing.*nearest valid key: train.ablation"):
+        job({"train.ablation.no_such_thing": True})
+    with pytest.raises(ConfigError, match="'train.optim.stepz'.*nearest valid key: "
+                       "train.optim.steps"):
+        job({"train": {"optim": {"stepz": 3}}})
+    with pytest.raises(ConfigError, match="train.optim.steps must be int"):
+        job({"train.optim.steps": "many"})
+    with pytest.raises(ConfigError, match="group of settings"):
+        job({"train.optim": 3})
 
 
-def test_job_ablation_names_are_the_trainer_switches():
-    # pipeline.config keeps its own list so `--help` does not import torch; it must not drift
-    from pipeline.config import TRAIN_ABLATIONS
-    from splatlabel.train.config import AblationConfig
+def test_the_default_preset_is_the_measured_small_one():
+    from pipeline.config import DEFAULT_PRESET
+    from splatlabel.train.config import SMALL
 
-    assert TRAIN_ABLATIONS == tuple(f.name for f in dataclasses.fields(AblationConfig))
-
-
-def test_job_preset_names_are_the_trainer_presets():
-    from pipeline.config import TRAIN_PRESETS
-    from splatlabel.train.config import PRESETS
-
-    assert set(TRAIN_PRESETS) == set(PRESETS)
+    assert DEFAULT_PRESET == "small" and job().preset == "small"
+    assert trained(job()) == SMALL
 
 
 def test_small_preset_is_tiny_with_both_cameras_and_more_gaussians():
-    small = train_preset(SimpleNamespace(config=job(training=TrainingConfig(preset="small"))))
-    tiny = train_preset(SimpleNamespace(config=job(training=TrainingConfig(preset="tiny"))))
+    small, tiny = trained(job({"preset": "small"})), trained(job({"preset": "tiny"}))
     assert small.data.cams == (2, 3) and tiny.data.cams == (2,)
     assert small.init.max_gaussians > tiny.init.max_gaussians
     assert small.strategy.cap_max > tiny.strategy.cap_max
@@ -94,126 +92,100 @@ def test_small_preset_is_tiny_with_both_cameras_and_more_gaussians():
     assert small.init.motion.enabled and tiny.init.motion.enabled
 
 
-def test_a_changed_library_extraction_default_re_runs_extraction_only(monkeypatch):
-    import splatlabel.extract as library
-
+def test_a_changed_extraction_value_re_runs_extraction_only():
     before = {stage: stage_config_hash(job(), stage) for stage in ("train", "extract")}
-    points = dataclasses.replace(library.DEFAULT.points, fallback_k=3)
-    monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT, points=points))
-    assert extract_config(SimpleNamespace(config=job())).points.fallback_k == 3
-    assert stage_config_hash(job(), "extract") != before["extract"]
-    assert stage_config_hash(job(), "train") == before["train"]
+    changed = job({"extract.points.fallback_k": 3})
+    assert extracted(changed).points.fallback_k == 3
+    assert stage_config_hash(changed, "extract") != before["extract"]
+    assert stage_config_hash(changed, "train") == before["train"]
 
 
-def test_a_changed_training_preset_re_runs_training(monkeypatch):
-    import splatlabel.train.config as library
-
-    tiny = job(training=TrainingConfig(preset="tiny"))
+def test_a_changed_training_value_re_runs_training_and_not_for_its_cadence():
+    tiny = job({"preset": "tiny"})
     before = {stage: stage_config_hash(tiny, stage) for stage in ("train", "extract")}
-    preset = library.PRESETS["tiny"]
-    steps = preset.optim.steps + 1
-    changed = dataclasses.replace(preset, optim=dataclasses.replace(preset.optim, steps=steps))
-    monkeypatch.setitem(library.PRESETS, "tiny", changed)
-    assert train_preset(SimpleNamespace(config=tiny)).optim.steps == steps
-    assert stage_config_hash(tiny, "train") != before["train"]
-    assert stage_config_hash(tiny, "extract") == before["extract"]
+    steps = trained(tiny).optim.steps + 1
+    changed = job({"preset": "tiny", "train.optim.steps": steps})
+    assert trained(changed).optim.steps == steps
+    assert stage_config_hash(changed, "train") != before["train"]
+    assert stage_config_hash(changed, "extract") == before["extract"]
+    cadence = job({"preset": "tiny", "train.checkpoint_every": 7, "train.log_every": 3})
+    assert stage_config_hash(cadence, "train") == before["train"]  # no result changes
 
 
-def test_views_hash_follows_the_voting_settings_and_the_training_cameras(monkeypatch):
-    import splatlabel.extract as library
-
-    tiny, small = (job(training=TrainingConfig(preset=name)) for name in ("tiny", "small"))
+def test_views_hash_follows_the_voting_settings_and_the_training_cameras():
+    tiny, small = job({"preset": "tiny"}), job({"preset": "small"})
     assert stage_config_hash(tiny, "views") != stage_config_hash(small, "views")  # cameras (2,3)
-    shorter = job(training=TrainingConfig(preset="tiny", iterations=5))
+    shorter = job({"preset": "tiny", "train.optim.steps": 5})
     assert stage_config_hash(tiny, "views") == stage_config_hash(shorter, "views")
-    coarse = job(extract=ExtractConfig(voxel_size=0.4))  # the occupancy grid, not the vote
+    coarse = job(voxel_size=0.4)  # the occupancy grid, not the vote
     assert stage_config_hash(job(), "views") == stage_config_hash(coarse, "views")
     before = {stage: stage_config_hash(job(), stage) for stage in ("train", "views", "extract")}
-    voting = dataclasses.replace(library.DEFAULT.view_check.voting, label_width=320)
-    view_check = dataclasses.replace(library.DEFAULT.view_check, voting=voting)
-    monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT,
-                                                                view_check=view_check))
-    assert stage_config_hash(job(), "views") != before["views"]
-    assert stage_config_hash(job(), "extract") != before["extract"]
-    assert stage_config_hash(job(), "train") == before["train"]
+    wide = job({"extract.view_check.voting.label_width": 320})
+    assert stage_config_hash(wide, "views") != before["views"]
+    assert stage_config_hash(wide, "extract") != before["extract"]
+    assert stage_config_hash(wide, "train") == before["train"]
 
 
 def test_views_stage_runs_for_the_view_check_or_the_completion_of_point_labels():
     from pipeline.config import views_enabled
 
     assert views_enabled(job())
-    assert views_enabled(job(extract=ExtractConfig(view_check=False)))  # completion reads it
-    assert views_enabled(job(extract=ExtractConfig(completion=False)))
-    assert not views_enabled(job(extract=ExtractConfig(view_check=False, completion=False)))
-    assert not views_enabled(job(extract=ExtractConfig(outputs=("occupancy",))))
+    assert views_enabled(job({"extract.view_check.enabled": False}))  # completion reads it
+    assert views_enabled(job({"extract.completion.enabled": False}))
+    assert not views_enabled(job({"extract.view_check.enabled": False,
+                                  "extract.completion.enabled": False}))
+    assert not views_enabled(job({"outputs.kinds": ("occupancy",)}))
 
 
 def test_completion_switch_reaches_extraction_and_the_views_hash():
-    off = job(extract=ExtractConfig(completion=False))
-    assert extract_config(SimpleNamespace(config=job())).completion.enabled
-    assert not extract_config(SimpleNamespace(config=off)).completion.enabled
+    off = job({"extract.completion.enabled": False})
+    assert extracted(job()).completion.enabled
+    assert not extracted(off).completion.enabled
     assert stage_config_hash(off, "views") != stage_config_hash(job(), "views")
     assert stage_config_hash(off, "train") == stage_config_hash(job(), "train")
 
 
-def test_transients_hash_follows_only_the_carry_count_settings(monkeypatch):
-    import splatlabel.extract as library
-
+def test_transients_hash_follows_only_the_carry_count_settings():
     base = stage_config_hash(job(), "transients")
-    for other in (ExtractConfig(voxel_size=0.4), ExtractConfig(view_check=False),
-                  ExtractConfig(geometry_filter=False), ExtractConfig(frames_per_batch=3)):
-        assert stage_config_hash(job(extract=other), "transients") == base
-    tiny = job(training=TrainingConfig(preset="tiny"))  # no model is read: training is no input
-    assert stage_config_hash(tiny, "transients") == base
+    for other in ({"voxel_size": 0.4}, {"extract.view_check.enabled": False},
+                  {"extract.geometry_filter": False}, {"outputs.frames_per_batch": 3},
+                  {"preset": "tiny"},  # no model is read: training is no input
+                  # still_tolerance decides what is carried, not how often a return was seen
+                  # through
+                  {"extract.carry.still_tolerance": 0.3}):
+        assert stage_config_hash(job(other), "transients") == base, other
     before = {stage: stage_config_hash(job(), stage) for stage in ("train", "views", "extract")}
-    carry = library.DEFAULT.carry
-    # still_tolerance decides what is carried, not how often a return was seen through
-    tolerant = dataclasses.replace(carry, still_tolerance=0.3)
-    monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT, carry=tolerant))
-    assert stage_config_hash(job(), "transients") == base
-    for changed in (dataclasses.replace(carry, stride=2),
-                    dataclasses.replace(carry, free_space=dataclasses.replace(
-                        carry.free_space, sweep_window=10))):
-        monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT,
-                                                                    carry=changed))
-        assert stage_config_hash(job(), "transients") != base
-        assert stage_config_hash(job(), "extract") != before["extract"]
-        assert stage_config_hash(job(), "train") == before["train"]
-        assert stage_config_hash(job(), "views") == before["views"]
+    for changed in ({"extract.carry.stride": 2}, {"extract.carry.free_space.sweep_window": 10}):
+        cfg = job(changed)
+        assert stage_config_hash(cfg, "transients") != base
+        assert stage_config_hash(cfg, "extract") != before["extract"]
+        assert stage_config_hash(cfg, "train") == before["train"]
+        assert stage_config_hash(cfg, "views") == before["views"]
 
 
-def test_transients_stage_runs_only_for_lidar_occupancy_carved_by_free_space(monkeypatch):
-    import splatlabel.extract as library
+def test_transients_stage_runs_only_for_lidar_occupancy_carved_by_free_space():
     from pipeline.config import transients_enabled
 
     assert transients_enabled(job())
-    assert transients_enabled(job(extract=ExtractConfig(outputs=("occupancy",))))
-    assert not transients_enabled(job(extract=ExtractConfig(outputs=("points",))))
-    assert not transients_enabled(job(extract=ExtractConfig(occupancy_geometry="gaussians")))
-    carry = library.DEFAULT.carry
-    off = dataclasses.replace(carry, free_space=dataclasses.replace(carry.free_space,
-                                                                    enabled=False))
-    monkeypatch.setattr(library, "DEFAULT", dataclasses.replace(library.DEFAULT, carry=off))
-    assert not transients_enabled(job())
+    assert transients_enabled(job({"outputs.kinds": ("occupancy",)}))
+    assert not transients_enabled(job({"outputs.kinds": ("points",)}))
+    assert not transients_enabled(job({"extract.occupancy.geometry": "gaussians"}))
+    assert not transients_enabled(job({"extract.carry.carve_free_space": False}))
 
 
 def test_a_job_must_name_its_2d_source():
     with pytest.raises(ConfigError, match="name the 2D semantic source"):
-        JobConfig(sequence="seq", store="store")
+        build_job({"sequence": "seq", "store": "store"})
     with pytest.raises(ConfigError, match="--segmenter-model"):
-        job(semantics=SemanticsConfig(source="segmenter"))
+        job({"semantics.source": "segmenter"})
 
 
 def test_job_command_line_has_no_silent_oracle(capsys):
-    from jobs.label_sequence import build_parser, job_config
+    from jobs.label_sequence import build_parser, job_config, main
 
     parser = build_parser()
-    args = parser.parse_args(["--sequence", "s", "--out", "o"])
-    assert args.semantics is None  # the parser has no default source
-    from jobs.label_sequence import main
-
-    with pytest.raises(SystemExit):
-        main(["--sequence", "s", "--out", "o"])
+    assert "semantics.source" not in parser.parse_args(["--sequence", "s", "--out", "o"]).settings
+    assert main(["--sequence", "s", "--out", "o"]) == 2
     assert "name the 2D semantic source" in capsys.readouterr().err
     demo = job_config(parser.parse_args(["--demo", "--out", "o"]), "s")
     assert demo.semantics.source == "oracle"  # the demo's synthetic renders: named as such
@@ -223,8 +195,8 @@ def test_precompute_hash_follows_model_and_class_map_contents(tmp_path):
     model, classes = tmp_path / "m.tflite", tmp_path / "map.yaml"
     model.write_bytes(b"model one")
     classes.write_text("model_classes: [a]\nmap: {a: road}\n")
-    cfg = job(semantics=SemanticsConfig(source="segmenter", segmenter_model=str(model),
-                                        segmenter_classes=str(classes)))
+    cfg = job({"semantics.source": "segmenter", "semantics.segmenter_model": str(model),
+               "semantics.segmenter_classes": str(classes)})
     before = stage_config_hash(cfg, "precompute")
     assert stage_config_hash(cfg, "train") == stage_config_hash(cfg, "train")
     model.write_bytes(b"model two")  # same path, new content

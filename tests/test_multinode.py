@@ -447,21 +447,15 @@ def uninterrupted_model(seq: Path, store: Path, threads: int) -> bytes:
     threads): its model's bytes."""
     import torch
 
-    from pipeline.config import (
-        CheckpointConfig,
-        ChunkingConfig,
-        ExtractConfig,
-        TrainingConfig,
-        tiny_job,
-    )
+    from pipeline.config import tiny_job
     from pipeline.dag import run_job
     from pipeline.library import STAGES
 
-    cfg = tiny_job(str(seq), str(store), training=TrainingConfig("tiny", iterations=REAL_STEPS),
-                   checkpoints=CheckpointConfig(every_steps=CHECKPOINT_EVERY),
-                   chunking=ChunkingConfig(length_s=100.0, overlap_frames=2),
-                   extract=ExtractConfig(outputs=("points",), view_check=False,
-                                         completion=False), evaluate=False, pictures=False)
+    cfg = tiny_job(str(seq), str(store), {
+        "train.optim.steps": REAL_STEPS, "train.checkpoint_every": CHECKPOINT_EVERY,
+        "chunking.length_s": 100.0, "outputs.kinds": ("points",),
+        "extract.view_check.enabled": False, "extract.completion.enabled": False},
+        evaluate=False, pictures=False)
     stages = {name: STAGES[name] for name in ("split", "precompute", "train")}
     stages["extract"] = StageSpec("extract", lambda ctx, inputs: {})  # only the model matters
     before = torch.get_num_threads()

@@ -17,14 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.config import (
-    ChunkingConfig,
-    ClusterConfig,
-    ExtractConfig,
-    JobConfig,
-    SemanticsConfig,
-    stage_config_hash,
-)
+from pipeline.config import JobConfig, build_job, stage_config_hash
 from pipeline.dag import plan_chunk_units, run_job
 from pipeline.faults import FAULTS_ENV
 from pipeline.library import frame_holders
@@ -137,11 +130,11 @@ def fake_sequence(tmp_path_factory) -> Path:
     return seq
 
 
-def job(seq: Path, store: Path, **kw) -> JobConfig:
-    kw.setdefault("semantics", SemanticsConfig(source="oracle"))
-    return JobConfig(sequence=str(seq), store=str(store),
-                     chunking=ChunkingConfig(length_s=0.9, overlap_frames=2),
-                     extract=ExtractConfig(frames_per_batch=4), **kw)
+def job(seq: Path, store: Path, values: dict | None = None, **fields) -> JobConfig:
+    """The test job: oracle semantics, 0.9 s chunks overlapping by 2 frames, 4 per batch."""
+    return build_job({"sequence": str(seq), "store": str(store), "semantics.source": "oracle",
+                      "chunking.length_s": 0.9, "chunking.overlap_frames": 2,
+                      "outputs.frames_per_batch": 4, **(values or {}), **fields})
 
 
 def outputs(store: Path) -> dict[str, bytes]:
@@ -194,17 +187,17 @@ NO_TRANSIENTS = ("transients", "views", ("train/000", "views/000"),
 
 
 @pytest.mark.parametrize("extract, expected", [
-    (ExtractConfig(frames_per_batch=4, view_check=False, completion=False), NO_VIEWS),
-    (ExtractConfig(frames_per_batch=4, outputs=("occupancy",)), NO_VIEWS),
-    (ExtractConfig(frames_per_batch=4, occupancy_geometry="gaussians"), NO_TRANSIENTS),
-    (ExtractConfig(frames_per_batch=4, outputs=("points",)), NO_TRANSIENTS)])
+    ({"extract.view_check.enabled": False, "extract.completion.enabled": False}, NO_VIEWS),
+    ({"outputs.kinds": ("occupancy",)}, NO_VIEWS),
+    ({"extract.occupancy.geometry": "gaussians"}, NO_TRANSIENTS),
+    ({"outputs.kinds": ("points",)}, NO_TRANSIENTS)])
 def test_plan_leaves_out_the_per_chunk_units_nothing_reads(fake_sequence, tmp_path, extract,
                                                            expected):
     # no view check nor completion / no point labels: no views units; no LiDAR occupancy: no
     # transients units
     absent, kept, extract_inputs, stitch_inputs = expected
-    cfg = JobConfig(sequence=str(fake_sequence), store=str(tmp_path), extract=extract,
-                    semantics=SemanticsConfig(source="oracle"))
+    cfg = build_job({"sequence": str(fake_sequence), "store": str(tmp_path),
+                     "semantics.source": "oracle", **extract})
     plan = plan_chunk_units(TWO_CHUNKS, cfg)
     assert not [u for u in plan if u.stage == absent]
     assert [u.key for u in plan][:6] == [f"{stage}/{chunk}" for chunk in ("000", "001")
@@ -228,7 +221,8 @@ def test_train_task_options_name_gpu_and_fresh_process(fake_sequence, tmp_path):
     transients = remote_options(STAGES["transients"], "00", "000", cfg, 2)
     assert transients["name"] == "transients/00/000" and transients["num_cpus"] == 1
     assert "num_gpus" not in transients and "max_calls" not in transients
-    sam3 = job(fake_sequence, tmp_path, semantics=SemanticsConfig("sam3", sam3_checkpoint="d"))
+    sam3 = job(fake_sequence, tmp_path, {"semantics.source": "sam3",
+                                         "semantics.sam3_checkpoint": "d"})
     assert remote_options(STAGES["precompute"], "00", "000", sam3, 2)["num_gpus"] == 1
 
 
@@ -374,16 +368,17 @@ def test_cli_help_and_options_map_onto_the_job_config(capsys):
     for option in ("--sequence", "--out", "--demo", "--preset", "--chunk-length", "--semantics",
                    "--segmenter-model", "--segmenter-classes", "--sam3-checkpoint",
                    "--oracle-noise", "--voxel-size", "--outputs", "--force", "--only-chunks",
-                   "--train-cpus"):
+                   "--train-cpus", "--config", "--train.optim.steps",
+                   "--extract.points.fallback_k"):
         assert option in text
     args = label_sequence.build_parser().parse_args(
         ["--demo", "--out", "x", "--only-chunks", "1,2", "--outputs", "points"])
     cfg = label_sequence.job_config(args, "seq/00")
-    assert cfg.training.preset == "tiny" and cfg.chunking.length_s == 1.0
-    assert cfg.only_chunks == (1, 2) and cfg.extract.outputs == ("points",)
+    assert cfg.preset == "tiny" and cfg.chunking.length_s == 1.0
+    assert cfg.only_chunks == (1, 2) and cfg.outputs.kinds == ("points",)
     args = label_sequence.build_parser().parse_args(["--sequence", "s", "--out", "x",
                                                      "--semantics", "oracle"])
-    assert label_sequence.job_config(args, "s").training.preset == "default"
+    assert label_sequence.job_config(args, "s").preset == "small"
     from splatlabel.errors import ConfigError
 
     with pytest.raises(ConfigError, match="sam3-checkpoint"):
@@ -395,11 +390,11 @@ def test_cli_help_and_options_map_onto_the_job_config(capsys):
 def test_real_stages_end_to_end_in_process(tmp_path):
     """The real stage table on a 20-frame synthetic sequence (2 chunks and their stitch, a few
     training steps)."""
-    from pipeline.config import TrainingConfig, tiny_job
+    from pipeline.config import tiny_job
     from splatlabel.data.synthetic import generate_sequence
 
     seq = generate_sequence(tmp_path / "input", preset="urban", seed=0, frames=20)
-    cfg = tiny_job(str(seq), str(tmp_path / "store"), training=TrainingConfig("tiny", iterations=5))
+    cfg = tiny_job(str(seq), str(tmp_path / "store"), {"train.optim.steps": 5})
     report = run_job(cfg, executor="inline")
     assert report.exit_code == 0, [(r.key, r.error) for r in report.failed]
     assert report.counts()["train"] == {DONE: 2} and report.counts()["stitch"] == {DONE: 1}
@@ -458,10 +453,8 @@ def test_inline_job_with_sequence_and_store_on_s3(fake_sequence, tmp_path, monke
                                secret_key="test", region="us-east-1", allow_bucket_creation=True)
         fs.create_dir("bucket")
         Store("s3://bucket/in/sequences/00").put_file(fake_sequence / "times.txt", "times.txt")
-        cfg = JobConfig(sequence="s3://bucket/in/sequences/00", store="s3://bucket/out",
-                        semantics=SemanticsConfig(source="oracle"),
-                        chunking=ChunkingConfig(length_s=0.9, overlap_frames=2),
-                        extract=ExtractConfig(frames_per_batch=4))
+        cfg = job(Path("in"), Path("out"), {"sequence": "s3://bucket/in/sequences/00",
+                                            "store": "s3://bucket/out"})
         report = run_job(cfg, FAKE_STAGES, executor="inline")
         assert report.exit_code == 0 and report.frames_labelled() == FRAMES
         out = Store("s3://bucket/out")
@@ -481,6 +474,7 @@ def check_segmenter_from_s3(tmp_path):
 
     from pipeline.config import semantics_files
     from pipeline.library import build_source
+    from splatlabel.semantics.config import SemanticsConfig
     from splatlabel.semantics.litert import file_sha256
 
     model = build_tiny_model(tmp_path / "tiny.tflite")
@@ -715,7 +709,7 @@ def test_a_lone_chunk_trains_on_the_whole_node(fake_sequence, tmp_path):
     assert share_cpus(cfg, 16, one, STAGES) == 16
     assert share_cpus(cfg, 16, three, STAGES) == 5
     assert share_cpus(cfg, 2, three, STAGES) == 1
-    fixed = job(fake_sequence, tmp_path, cluster=ClusterConfig(train_cpus=3))
+    fixed = job(fake_sequence, tmp_path, {"cluster.train_cpus": 3})
     assert share_cpus(fixed, 16, one, STAGES) == 3
     train = remote_options(STAGES["train"], "00", "000", cfg, 0, shared_cpus=16)
     assert train["num_cpus"] == 16

@@ -11,9 +11,16 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import quality  # noqa: E402
+import quality_runs  # noqa: E402
 from suites import SMOKE, TARGETS  # noqa: E402
 
 from splatlabel.errors import ConfigError  # noqa: E402
+
+# SplatLabel's lead over voting on the smoke scene after the test's 40 training steps: about half
+# the lead measured there (docs/DECISIONS.md), so a thread count's rounding passes and a lost
+# advantage fails.
+SMOKE_MIOU_LEAD = 2.5  # mIoU-19 points above voting's
+SMOKE_AUGRC_LEAD = 1.0  # AUGRC(all) points below voting's (lower is better)
 
 
 def read_report(out: Path) -> tuple[str, dict]:
@@ -46,17 +53,11 @@ def test_smoke_suite_with_the_baselines(tmp_path):
 
 
 def test_missing_job_is_reported_not_faked(tmp_path, monkeypatch):
-    monkeypatch.setattr(quality, "JOB_SCRIPT", tmp_path / "jobs" / "label_sequence.py")
+    monkeypatch.setattr(quality_runs, "JOB_SCRIPT", tmp_path / "jobs" / "label_sequence.py")
     run = quality.LabellerRun("splatlabel", quality.FULL, tmp_path, seed=0, frames=3)
     run = quality.run_splatlabel(run, tmp_path / "seq", tmp_path / "store", SMOKE)
     assert run.status.startswith("not available:") and "missing" in run.status
     assert not run.ok and quality.headline(run) == {}
-
-
-def test_job_options_are_read_from_its_help():
-    assert quality.job_unavailable(("--chunk-length",)) is None
-    assert "offers no --surely-not-an-option" in quality.job_unavailable(
-        ("--surely-not-an-option",))
 
 
 def fake_points(miou: float, miou_653: float, augrc: float) -> dict:
@@ -93,7 +94,7 @@ def test_targets_and_ablation_verdicts():
     assert checks["occupancy"]["met"] is None  # no occupancy measured: no verdict
 
 
-def test_degradations_beyond_the_seed_spread_are_marked_and_reports_rerender(tmp_path):
+def test_degradations_are_judged_against_the_seed_spread_and_reports_rerender(tmp_path):
     runs = [fake_run("voting", miou=30.0, miou_653=40.0, augrc=30.0),
             fake_run("splatlabel", miou=40.0, miou_653=47.0, augrc=20.0)]
     runs += [fake_run(f"splatlabel seed {k}", "seed", miou=40.0 + d, miou_653=47.0, augrc=20.0)
@@ -103,9 +104,10 @@ def test_degradations_beyond_the_seed_spread_are_marked_and_reports_rerender(tmp
     scene = quality.SceneResult(SMOKE.scenes[0], Path("."), 1.5, runs=runs)
     variance = quality.seed_variance([scene])
     (row,) = quality.ablation_results([scene], variance)
-    assert row["degraded"] == ["mIoU-19", "mIoU-19@65.3"]
-    assert row["beyond_seed_std"] == ["mIoU-19@65.3"]  # -0.5 is within the seed std of 1.0
-    assert "mIoU-19, mIoU-19@65.3*" in quality.ablation_table([row])
+    # mIoU-19: -0.5 is within 2 x its seed std of 1.0; mIoU@65.3 (seed std 0): -2.0 >= the floor
+    assert row["degraded"] == ["mIoU-19@65.3"]
+    assert row["seed_std"]["mIoU-19"] == pytest.approx(1.0)
+    assert "| mIoU-19@65.3 |" in quality.ablation_table([row])
     first = quality.write_report(SMOKE, [scene], tmp_path, 12.0)
     assert quality.main(["--suite", "smoke", "--out", str(tmp_path), "--rerender"]) == 0
     again = json.loads((tmp_path / "report.json").read_text())
@@ -126,14 +128,15 @@ def test_every_ablation_variant_reaches_the_job_config(tmp_path):
         args = parser.parse_args(quality.job_args(tmp_path, tmp_path / "store", SMOKE, 0,
                                                   variant.flags)[1:])
         cfg = label_sequence.job_config(args, str(tmp_path))
-        switched_off = {"--no-geometry-filter": "geometry_filter", "--no-view-check": "view_check",
-                        "--no-completion": "completion"}
+        switched_off = {"--no-geometry-filter": cfg.extract.geometry_filter,
+                        "--no-view-check": cfg.extract.view_check.enabled,
+                        "--no-completion": cfg.extract.completion.enabled}
+        ablations = {name for name, on in vars(cfg.train.ablation).items() if on}
         if variant.flags[0] == "--ablation":
-            assert cfg.training.ablations == (variant.flags[1],), variant.name
+            assert ablations == {variant.flags[1]}, variant.name
         else:
-            assert not getattr(cfg.extract, switched_off[variant.flags[0]]), variant.name
-            assert not cfg.training.ablations and not variant.retrains, variant.name
-        assert quality.job_unavailable(variant.flags) is None, variant.name
+            assert not switched_off[variant.flags[0]], variant.name
+            assert not ablations and not variant.retrains, variant.name
 
 
 def test_ablations_are_chosen_by_key():
@@ -157,7 +160,9 @@ def test_smoke_suite_with_splatlabel(tmp_path):
     markdown, report = read_report(out)
     runs = {r["name"]: r for r in report["scenes"][SMOKE.scenes[0].name]["runs"]}
     assert runs[quality.FULL]["status"] == "ok", runs[quality.FULL]["status"]
-    assert 0 < runs[quality.FULL]["headline"]["mIoU-19"] <= 100
+    ours, voting = runs[quality.FULL]["headline"], runs["voting"]["headline"]
+    assert ours["mIoU-19"] >= voting["mIoU-19"] + SMOKE_MIOU_LEAD, (ours, voting)
+    assert ours["AUGRC all"] <= voting["AUGRC all"] - SMOKE_AUGRC_LEAD, (ours, voting)
     assert "train" in runs[quality.FULL]["stages"]
     ablation_name = "−geometry filter"
     # its time table counts only what it ran: the copied training was resumed

@@ -7,7 +7,7 @@ import socket
 import pyarrow.fs as pafs
 import pytest
 
-from pipeline.config import JobConfig, SemanticsConfig, stage_config_hash
+from pipeline.config import JobConfig, build_job, stage_config_hash
 from pipeline.manifest import DONE, FAILED, SKIPPED, UnitResult, read_error, read_manifest
 from pipeline.stages import StageSpec, run_unit
 from pipeline.store import Store
@@ -95,8 +95,8 @@ def ctx_args(store: Store, cfg: JobConfig) -> dict:
 
 
 def job(seed: int = 0) -> JobConfig:
-    return JobConfig(sequence="/nowhere/00", store="unused",
-                     semantics=SemanticsConfig(source="oracle", seed=seed))
+    return build_job({"sequence": "/nowhere/00", "store": "unused", "semantics.source": "oracle",
+                      "semantics.seed": seed})
 
 
 def test_commit_then_skip_then_redo_on_changed_config(store):

@@ -121,17 +121,26 @@ def test_same_seed_same_model_and_resume_matches(one_car, tmp_path):
 
 @pytest.mark.parametrize("switch", ["hard_labels", "no_virtual_depth", "no_gated_mask",
                                     "no_coupled_lifespan"])
-def test_ablation_switches_train(one_car, switch):
+def test_each_ablation_switch_removes_its_own_term(one_car, switch):
     seq, _ = one_car
     cfg = smoke_config(steps=6)
+    cfg.log_every = 1
     setattr(cfg.ablation, switch, True)
-    model = train_chunk(chunk_data(seq, cfg), None, cfg)
+    data = chunk_data(seq, cfg)
+    logged: list[dict] = []
+    model = train_chunk(data, None, cfg, progress=lambda step, total, terms: logged.append(terms))
     state = model.state_at(0.3)
     assert np.isfinite(state.means).all()
-    if switch == "no_gated_mask":
-        assert (state.motion_mask == 1).all()
-    if switch == "no_coupled_lifespan":
-        assert not model.config.coupled_lifespan
+    labels = build_views(data, cfg, torch.device("cpu")).labels
+    one_hot = bool(((labels == 0) | (labels == 1)).all() and torch.allclose(
+        labels.sum(-1), torch.ones(())))
+    assert one_hot == (switch == "hard_labels")  # the soft targets are gone, only there
+    assert all(("virtual_depth" in t) == (switch != "no_virtual_depth") for t in logged)
+    assert (state.motion_mask == 1).all() == (switch == "no_gated_mask")
+    base = torch.exp(model.params["log_lifespan"])
+    half_open = model.lifespan(torch.full_like(base, 0.5))  # coupled: 0.5 + 0.5 L_base
+    assert torch.allclose(half_open, base) == (switch == "no_coupled_lifespan")
+    assert model.config.coupled_lifespan == (switch != "no_coupled_lifespan")
 
 
 @pytest.mark.slow

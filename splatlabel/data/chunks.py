@@ -22,7 +22,6 @@ import numpy as np
 
 from splatlabel.errors import ConfigError
 
-DEFAULT_MIN_TAIL_FRACTION = 0.5  # a remainder shorter than half a chunk joins the last chunk
 TIME_TOLERANCE_S = (
     1e-6  # timestamps this close to a chunk's end still belong to it (float rounding)
 )
@@ -34,9 +33,7 @@ class ChunkConfig:
 
     length_s: float = 20.0  # target chunk duration, seconds
     overlap_frames: int = 10  # frames shared by consecutive chunks (for stitching)
-    min_tail_fraction: float = (
-        DEFAULT_MIN_TAIL_FRACTION  # shorter remainders (x length_s) are absorbed
-    )
+    min_tail_fraction: float = 0.5  # a remainder shorter than this x length_s joins the last chunk
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,9 +130,9 @@ def _chunk_stop(
 
 def split_chunks(
     times: np.ndarray,
-    length_s: float = 20.0,
-    overlap_frames: int = 10,
-    min_tail_fraction: float = DEFAULT_MIN_TAIL_FRACTION,
+    length_s: float = ChunkConfig.length_s,
+    overlap_frames: int = ChunkConfig.overlap_frames,
+    min_tail_fraction: float = ChunkConfig.min_tail_fraction,
 ) -> list[Chunk]:
     """Consecutive overlapping chunks covering every frame (rule in the module docstring).
 

@@ -66,10 +66,9 @@ class VoxelGrid:
 # The SemanticKITTI SSC grid (51.2 m ahead, +-25.6 m to the sides, 6.4 m high) in the scan's LiDAR
 # frame, files in C order over [x, y, z]. The voxelizer's configured extent starts at z = -2.0 m,
 # but its files sit one cell higher (semantic-kitti-api issue #49: an off-by-one in
-# saveVoxelGrid), so file cell k spans z in [-2.2 + 0.2 k, -2.0 + 0.2 k). Measured on the shared
-# sample (tests/test_grid.py): with z origin -2.2 m, 99.9 % of frame 0's and frame 5's in-grid scan
-# points fall in occupied `.bin` cells and none in `.invalid` ones; with -2.0 m only ~40 %, with
-# -2.4 m ~39 %; moving x or y by a fifth of a cell gives ~96 %, flipping or swapping axes < 15 %.
+# saveVoxelGrid), so file cell k spans z in [-2.2 + 0.2 k, -2.0 + 0.2 k). tests/test_grid.py
+# pins this on the shared sample: with this origin and axis order its in-grid scan points fall in
+# occupied `.bin` cells and none in `.invalid` ones.
 # Everything in SplatLabel (synthetic ground truth, extracted occupancy, evaluation) uses this one
 # grid, so our files stay aligned with real SemanticKITTI `.bin`/`.label` files.
 SSC_Z_ORIGIN = -2.2  # metres, low face of file cell k = 0 (see above)

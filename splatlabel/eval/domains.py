@@ -21,15 +21,13 @@ hole next to a foreground edge counts as hidden in that view (conservative). Pix
 return within the kernel (sky, above the LiDAR's field of view) hold +inf: nothing hides a point
 there.
 
-**Candidate views** (what keeps a 60-frame window of ~100k-point scans at seconds): a point of frame
+**Candidate views** (what keeps a long window of dense scans fast): a point of frame
 i is tested against its own frame's cameras and the cameras of every
 :attr:`DomainConfig.candidate_stride`-th frame of the window within
 :attr:`DomainConfig.max_offset_frames` of i. Points already found unoccluded skip later views, and
 depth maps are built once per view and released once the window has moved past them (memory stays
 bounded on long sequences). Sparser candidates can only shrink the two domains slightly
-(a point seen only between two candidate frames is missed). Measured on a 60-frame synthetic
-window of ~107k-point scans (2 shared cores): stride 5 took 3.6 s against 15.4 s at stride 1,
-with the same camera domain (77.5 %) and 74.2 % instead of 75.9 % unoccluded.
+(a point seen only between two candidate frames is missed).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Selective classification: recall selection, risk–coverage curves and AUGRC.
 
-Conventions (FACTS.md, "Selective classification"; Traub et al. 2024 / fd-shifts):
+Conventions (Traub et al. 2024 / fd-shifts; docs/FORMATS.md, evaluation JSON):
 
 * Points are ranked by confidence, most confident first, over the whole evaluated set (all frames
   of the sequence at once). Unlabelled points (confidence NaN or < 0) rank last, as one tie group;

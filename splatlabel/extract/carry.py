@@ -16,13 +16,6 @@ by nearly every later sweep. (Returns that `carry_moving` moves with their owner
 test, since their old place says nothing of the new one; frame i's rays still carve them.)
 Occupancy then marks the voxels holding these returns
 (`OccupancyConfig.geometry = "lidar"`), and the Gaussians' semantic field gives their class.
-
-Measured on the urban 40-frame chunk (small preset; benchmarks/README.md): before the carving,
-geometric IoU 48.6 (precision 94.8 %) against 28.4 for Gaussian ellipsoids and 46.8 for plain
-aggregation, with a trail fraction of 0.31 against 2.63 for plain aggregation. On the session-7
-models (frames 0/10/20/30), carving by the frame's own rays took the urban trail fraction from
-0.33 to 0.11, carving by the other sweeps as well to 0.007, with IoU 49.5 -> 50.3; on highway
-0.27 -> 0.14 -> 0.012 with IoU 62.9 -> 67.0.
 """
 
 from __future__ import annotations
@@ -113,7 +106,7 @@ def carried_lidar(state_at: StateAt, times: Sequence[float], frames: Sequence[in
     """
     cfg = config.carry
     returns = sweep_returns(scans, poses, cfg.stride)
-    if cfg.free_space.enabled and counts is None:
+    if cfg.carve_free_space and counts is None:
         counts = transient_counts(frames, scans, poses, cfg, returns)
     parts: dict[str, list[np.ndarray]] = {"points": [], "frame": [], "owner": [], "means": [],
                                           "count": []}
@@ -126,7 +119,7 @@ def carried_lidar(state_at: StateAt, times: Sequence[float], frames: Sequence[in
         parts["frame"].append(np.full(len(world), frame, dtype=np.int32))
         parts["owner"].append(owner)
         parts["means"].append(np.asarray(state.means, dtype=np.float32)[owner])
-        if cfg.free_space.enabled:
+        if cfg.carve_free_space:
             parts["count"].append(checked_counts(counts, frame, len(world)))
     if not parts["points"]:
         empty = np.zeros((0, 3), dtype=np.float32)
@@ -159,7 +152,7 @@ def lidar_at(lidar: CarriedLidar, state: GaussianFrameState, frame: int, config:
     move = np.asarray(state.means, dtype=np.float32)[lidar.owner] - lidar.owner_means
     alive = np.asarray(state.existence)[lidar.owner] > config.existence_threshold
     still = np.einsum("ij,ij->i", move, move) < cfg.still_tolerance ** 2
-    counted = lidar.seen_through is not None and cfg.free_space.enabled
+    counted = lidar.seen_through is not None and cfg.carve_free_space
     transient = (lidar.seen_through >= cfg.free_space.transient_sweeps if counted
                  else np.zeros(len(lidar), dtype=bool))
     # a still owner's returns count unless other sweeps saw through them; a moved owner's

@@ -28,7 +28,8 @@ class PointLabelConfig:
     """Inverse-distance k-NN voting of alive Gaussians onto LiDAR points."""
 
     k: int = 8  # Gaussians that vote for each point
-    radius: float = 2.0  # metres; voters farther are ignored (0.6 → 2.0 m: +3.2 mIoU, tiny)
+    radius: float = 2.0  # metres; voters farther are ignored (a wide radius lets sparse points
+    # find voters)
     opacity_weighted: bool = True  # votes also weighted by the voter's opacity at t
     low_band: float = 0.1  # points with no voter in `radius` get confidence in [0, low_band)
     fallback_k: int = 8  # Gaussians that vote for a point with no voter in `radius`
@@ -54,6 +55,7 @@ class CarryConfig:
     still_tolerance: float = 0.1  # metres an owning Gaussian may move and its returns still count
     carry_moving: bool = False  # returns of moved owners travel with them (False: dropped)
     stride: int = 1  # every stride-th return of each sweep is kept (memory of long chunks)
+    carve_free_space: bool = True  # False = every return the model keeps still occupies its voxel
     free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)  # carving by the
     # sweeps' rays: what a moving actor left where the sensors saw through later is no trail
 

@@ -96,8 +96,9 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
             grid = config.occupancy.grid
             carried = None
             if surface and config.occupancy.geometry == "lidar":
-                carried = surface(job.index,
-                                  free_space(job.points, job.pose, config.carry.free_space))
+                free = (free_space(job.points, job.pose, config.carry.free_space)
+                        if config.carry.carve_free_space else None)
+                carried = surface(job.index, free)
             labels, invalid = occupancy_grid(state, job.pose, config, grid,
                                              points_lidar=job.points, support=support,
                                              extra_scans=job.extra_scans, surface_world=carried)

@@ -35,7 +35,7 @@ class KnnIndex:
             self._nns = o3c.nns.NearestNeighborSearch(tensor)
             self._nns.knn_index()
         else:
-            # An unbalanced tree builds about 2x faster and queries as fast (benchmarks/extract.py).
+            # An unbalanced tree builds faster and queries as fast (benchmarks/extract.py).
             self._tree = cKDTree(centres, balanced_tree=False, compact_nodes=False)
 
     def query(self, points: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,8 @@ Definitions used here:
   - ``"lidar"`` (default, when the chunk's tagged returns are given as `surface_world`): a voxel
     holding one of the chunk's LiDAR returns that the 4D model keeps at this frame's time
     (`splatlabel.extract.carry`: static surfaces from every sweep, moving actors only where
-    they are now). Gaussian ellipsoids are blobby where the model is coarse (on the urban
-    chunk 37 % of their voxels were right, against 94 % here);
+    they are now). Gaussian ellipsoids are blobby where the model is coarse, so far fewer of
+    their voxels are right;
   - ``"gaussians"``, the paper's rule: a voxel whose centre lies within Mahalanobis distance
     `mahalanobis` of an alive, geometry-filtered Gaussian with opacity ≥ `min_opacity`, its
     covariance Σ = R diag(s²) Rᵀ taken into the frame's LiDAR coordinates. Scales are floored

@@ -16,22 +16,19 @@ Confidence bands (what the evaluator ranks by):
   the k nearest usable ones, informed or not; and v is the 2D cross-check
   (`ExtractConfig.view_check`, `splatlabel.extract.views`): 1 where the chunk's camera views,
   voting per voxel over its frames, name the same class, `disagree_factor` where they name
-  another or never saw the point. Entropy alone ranked badly. On 10 frames of the standard
-  scenes' stored models, a took the class-averaged AUGRC from 30.97 / 30.26 / 35.98 (urban /
-  highway / crowded) to 30.62 / 28.34 / 35.31, and a with v to 29.09 / 23.45 / 34.38;
+  another or never saw the point. Entropy alone ranks badly: it cannot see a split vote (a),
+  uninformed neighbours (s) or camera views that disagree (v);
 * Gaussians whose semantics are still uniform (no camera saw them) do not vote while informed
-  ones exist (`ExtractConfig.min_semantic_certainty`). They still count in s: a road point
-  behind the start of the drive, whose own Gaussians no camera saw, took the class of a parked
-  car 1.4 m away with full confidence before (urban chunk: AUGRC 32.71 → 32.03, mIoU at 47.32 %
-  recall 39.9 → 43.2);
+  ones exist (`ExtractConfig.min_semantic_certainty`). They still count in s: otherwise a road
+  point behind the start of the drive, whose own Gaussians no camera saw, would take the class
+  of a nearby parked car with full confidence;
 * a point with no Gaussian in the radius is never dropped: the `fallback_k` nearest static,
   opaque informed Gaussians vote for it, in a distance that counts height offsets
   `fallback_vertical_weight` times (world z is up: the first LiDAR frame), and it gets
   ``low_band · c · radius / (d + ε)`` (d = that distance to the nearest of them), strictly below
   low_band, so such points are always the last accepted. Such points lie where no camera ever
-  looked (behind the start of the drive, beside it); the one nearest Gaussian was often a faint
-  moving one or a car beside the unseen road. On the standard scenes' stored models this took
-  the labels of those points from 10 % to 24 % right (urban; 6 → 21 % crowded).
+  looked (behind the start of the drive, beside it); the one nearest Gaussian is often a faint
+  moving one or a car beside the unseen road.
 
 With no Gaussian at all the points get raw id 0 and confidence NaN ("not labelled").
 

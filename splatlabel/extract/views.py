@@ -8,8 +8,7 @@ certainty of points where both agree and lowers it elsewhere (`ViewCheckConfig`)
 never change: the check only ranks.
 
 It needs the same soft labels the chunk was trained on (the precompute stage's semantics store
-in the pipeline), so its cost is one pass over the chunk's images: about 0.5 s per frame on a
-CPU for the synthetic scenes.
+in the pipeline), so its cost is one pass over the chunk's images.
 """
 
 from __future__ import annotations

@@ -19,9 +19,9 @@ from splatlabel.geometry.rays import RayBins, nearest_returns
 
 @dataclass(frozen=True)
 class FreeSpaceConfig:
-    """Carried returns that the sweeps saw through are dropped (`splatlabel.extract.carry`)."""
+    """How a sweep's rays tell what it saw through: carried returns it saw through are dropped
+    (`splatlabel.extract.carry`), moving LiDAR points are found (`splatlabel.train.motion`)."""
 
-    enabled: bool = True  # False = every return the model keeps still occupies its voxel
     margin: float = 0.3  # metres a carried return must lie in front of its ray's nearest return
     azimuth_res_deg: float = 0.2  # ray-bin width (a 1800-step spinning LiDAR's spacing)
     elevation_res_deg: float = 0.4  # ray-bin height (about a 64-beam sensor's spacing)
@@ -29,7 +29,7 @@ class FreeSpaceConfig:
     transient_sweeps: int = 2  # a still owner's return this many other sweeps saw through is
     # transient (a moving actor's), kept in its own frame only; 2 tolerates one stray ray
     sweep_window: int = 20  # frames either side whose sweeps count (cost linear in the
-    # chunk's length instead of quadratic; 10 lost 0.15 IoU on highway, 20 lost 0.07)
+    # chunk's length instead of quadratic; a narrower window carves less of what actors leave)
 
 
 @dataclass(frozen=True)
@@ -50,11 +50,9 @@ class FreeSpace:
         return rng < self.near[el, az] - self.margin
 
 
-def free_space(scan: np.ndarray, pose: np.ndarray, cfg: FreeSpaceConfig) -> FreeSpace | None:
+def free_space(scan: np.ndarray, pose: np.ndarray, cfg: FreeSpaceConfig) -> FreeSpace:
     """The FreeSpace of a sweep scan [N, >=3] (LiDAR coordinates) with pose [4, 4]
-    LiDAR-to-world; None when carving is switched off."""
-    if not cfg.enabled:
-        return None
+    LiDAR-to-world."""
     bins = RayBins(cfg.azimuth_res_deg, cfg.elevation_res_deg)
     world_to_lidar = np.linalg.inv(np.asarray(pose, dtype=np.float64))
     return FreeSpace(bins, nearest_returns(scan, bins, cfg.window), world_to_lidar, cfg.margin)

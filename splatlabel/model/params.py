@@ -30,6 +30,7 @@ from splatlabel.classes import NUM_CLASSES
 from splatlabel.errors import ConfigError
 from splatlabel.model import temporal
 from splatlabel.model.state import GaussianFrameState
+from splatlabel.utils.configtree import DERIVED
 
 # Zeroth and first order real spherical-harmonic constants (the 3DGS convention).
 SH_C0 = 0.28209479177387814
@@ -48,9 +49,15 @@ class ModelConfig:
     poly_degree: int = 2  # polynomial degree P of the dual deformation kernel
     fourier_degree: int = 2  # Fourier degree F of the dual deformation kernel
     num_classes: int = NUM_CLASSES  # K semantic classes distilled
-    gated_mask: bool = True  # False = ablation "no_gated_mask": deformation applies to all
-    coupled_lifespan: bool = True  # False = ablation "no_coupled_lifespan": L_eff = L_base
-    sharpness: float = 20.0  # existence sharpness k used by state_at (the trainer's final k)
+    # training sets the next three from its ablation switches and sharpness schedule
+    # (TrainConfig.model_config), so a training config does not list them
+    gated_mask: bool = field(default=True, metadata={DERIVED: "train.ablation.no_gated_mask"})
+    # False = ablation "no_gated_mask": deformation applies to all
+    coupled_lifespan: bool = field(default=True,
+                                   metadata={DERIVED: "train.ablation.no_coupled_lifespan"})
+    # False = ablation "no_coupled_lifespan": L_eff = L_base
+    sharpness: float = field(default=20.0, metadata={DERIVED: "train.sharpness.k_end"})
+    # existence sharpness k used by state_at (the trainer's final k)
 
     def __post_init__(self) -> None:
         if not 0 <= self.sh_degree <= MAX_SH_DEGREE:

@@ -1,8 +1,8 @@
 """The elementwise heart of a compositing step (forward weights and their backward).
 
 Every mask is a float 0/1 built from clamp/floor/ceil: on CPU, bool masks in where() or in
-products cost 10-30x a float multiply at these sizes. Shapes: [Ta, P, B] = (active tiles, pixels
-per tile, Gaussians per step) unless noted.
+products cost far more than a float multiply at these sizes. Shapes: [Ta, P, B] = (active
+tiles, pixels per tile, Gaussians per step) unless noted.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 
 # exp(-80) ~ 2e-35 is still a normal float32 and far below any alpha_min: clamping the exponent
-# there changes no composited value, while denormal tails would slow every later op ~20x
+# there changes no composited value, while denormal tails would slow every later op badly
 EXPONENT_FLOOR = -80.0
 
 

@@ -28,7 +28,7 @@ class Projection:
 
 def quat_to_rotmat(quats: Tensor) -> Tensor:
     """Rotation matrices [N, 3, 3] from quaternions [N, 4] (w, x, y, z), normalised here."""
-    # explicit norm: F.normalize's vector_norm was ~5x slower here on [N, 4] float64
+    # explicit norm: F.normalize's vector_norm is much slower here on [N, 4] float64
     unit = quats * torch.rsqrt((quats * quats).sum(-1, keepdim=True).clamp_min(1e-24))
     w, x, y, z = unit.unbind(-1)
     rows = [

@@ -120,8 +120,8 @@ def _project_precise(means, quats, scales, opacities, viewmat, K, width, height,
                      rules) -> Projection:
     """project_gaussians in float64, results in the inputs' dtype (shapes as in rasterize).
 
-    The 2D covariance of a long thin Gaussian cancels almost completely: in float32 a
-    3 m x 5 mm needle rendered up to 4e-3 off (4e-4 with this); the cost is O(N).
+    The 2D covariance of a long thin Gaussian cancels almost completely, so float32 renders
+    a needle visibly off; the cost is O(N).
     """
     if means.dtype == torch.float64:
         return project_gaussians(means, quats, scales, opacities, viewmat, K, width, height,

@@ -31,7 +31,7 @@ GSPLAT_RULES = RenderRules()
 class TileConfig:
     """How the torch backend splits the work; changes speed and memory, never the image."""
 
-    tile_size: int = 8  # square tiles of tile_size² pixels (8 beat 16 by ~2.5x on CPU)
+    tile_size: int = 8  # square tiles of tile_size² pixels (8 is faster than 16 on CPU)
     chunk: int = 32  # Gaussians per tile composited per step, front to back, before a tile may stop
     bound_margin: float = 1.001  # tile bounds widened by this factor: rounding never drops a pixel
     bound_margin_px: float = 1e-3  # ... and by this many pixels

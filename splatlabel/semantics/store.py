@@ -12,8 +12,8 @@ Layout (one or more ``*.parquet`` files per store; a store path is a file or a d
 * **virtual depth** (kind ``depth``): stored sparse: ``index`` holds the flat indices of the pixels
   with depth as uint32 *differences* from the previous one (first from 0; small numbers compress
   well), ``data`` their depth in metres (float32, exact, byte-split in 4 planes); every other pixel
-  is 0 = no depth. On the real sample's 6 x 160 x 64 views (55 % filled) this is as small as a
-  dense byte-split float32 map, and much smaller when sparser;
+  is 0 = no depth; the sparser the views, the more this saves over a dense byte-split float32
+  map;
 * file metadata (Parquet key-value): ``splatlabel.kind``, ``splatlabel.layout`` (version),
   ``splatlabel.classes`` (JSON list), ``splatlabel.config_hash``, ``splatlabel.source`` and
   ``splatlabel.source_settings`` (JSON: what made the maps, e.g. a segmenter's model sha256 and
@@ -62,7 +62,7 @@ class StoreConfig:
     compression_level: int = 3  # zstd level (3 = its default speed/size balance)
     byte_split: bool = True  # split float16 bytes into planes before compression
     # float16 mantissa bits kept (10 = exact float16; fewer rounds probabilities to nearest, e.g.
-    # 8 bits: error <= 1e-3, ~1.6x smaller files for noisy maps); readers return the rounded values
+    # 8 bits: error <= 1e-3, smaller files for noisy maps); readers return the rounded values
 
     mantissa_bits: int = 10
 

@@ -1,10 +1,17 @@
-"""Training configuration: nested dataclasses and the named presets ``TINY`` and ``DEFAULT``.
+"""Training configuration: nested dataclasses and the named presets ``tiny``, ``small`` and
+``default``.
 
-``DEFAULT`` follows the paper and 3DGS-MCMC where they state a value (30k steps, noise_lr 5e5,
-refinement every 100 steps between 500 and 25k, 5 % growth, opacity/scale regularisers 0.01,
-D-SSIM weight 0.2); the rest are our choices, documented per field. ``TINY`` is sized for tests:
-a 20-frame synthetic chunk on 2 CPU cores in well under two minutes; ``SMALL`` is ``TINY`` with
-both cameras and more Gaussians, the preset of the CPU label-quality benchmark.
+- ``small`` is the preset a job starts from (``pipeline.config.DEFAULT_PRESET``): sized for the CPU,
+  measured on the synthetic scenes and the real sequences (benchmarks/README.md).
+- ``tiny`` is ``small`` with one camera and fewer Gaussians: tests and the demo, a 20-frame
+  synthetic chunk on 2 CPU cores in well under two minutes.
+- ``default`` is the paper-scale preset, meant for a GPU: the paper's and 3DGS-MCMC's values where
+  they state one (30k steps, refinement every 100 steps between 500 and 25k, 5 % growth,
+  opacity/scale regularisers 0.01, D-SSIM weight 0.2), with the choices the smaller presets
+  measured (both cameras, surfel and motion-aware initialisation, SGLD noise rate 5e3). Measured on
+  the CPU: seconds per step (benchmarks/results/chunk-time-default/) and a 600-step run on one
+  real sequence (benchmarks/results/kitti-00-default-600/); not measured: its label quality over
+  the full 30k steps, which needs a GPU.
 """
 
 from __future__ import annotations
@@ -88,9 +95,8 @@ class LossConfig:
     depth: float = 0.2  # depth L1 (metres) at LiDAR pixels of the real cameras
     depth_virtual: float = 0.2  # depth L1 on the virtual 360° cameras
     depth_alpha: float = 0.1  # (1 − alpha) at LiDAR pixels: there must be a surface there
-    # The paper states no values for the next three; these were tuned on the synthetic one-car
-    # chunk (tests/test_train_e2e.py): weaker sparsity leaves road Gaussians half-dynamic,
-    # weaker trajectory L1 lets a static-looking M ≈ 0.2 hide behind a large Δ.
+    # The paper states no values for the next three: weaker sparsity leaves road Gaussians
+    # half-dynamic, weaker trajectory L1 lets a static-looking M ≈ 0.2 hide behind a large Δ.
     mask_l1: float = 0.01  # L1 sparsity of the deformation mask (static by default)
     mask_entropy: float = 0.01  # self-entropy of the mask (drives M to 0 or 1)
     traj_l1: float = 0.02  # L1 on trajectory coefficients (smooth paths)
@@ -160,35 +166,38 @@ class TrainConfig:
                        sharpness=self.sharpness.k_end)
 
 
-DEFAULT = TrainConfig()
-
 # Short initial windows (±2 frames of a 20-frame chunk) so that an opened mask hides a moving
 # actor's initial LiDAR trail quickly; geometry spawns use the same settings.
 TINY_SPAWN = SpawnConfig(lifespan=0.1)
-# Moving LiDAR clusters start as Gaussians moving along their fitted path (issue 5): on the
-# one-car chunks (seeds 0, 1) the median motion error over 3 frames fell from 1.9-2.4 m to
-# 0.2-0.3 m with traj_lr 5e-3 (at tiny's former 5e-2, Adam's noisy steps shrank the initial
-# velocities: 0.9 m). The lower traj_lr alone raises the road/building mean mask 0.10 -> 0.15,
-# mostly on faint or absent Gaussians (present ones: 0.10-0.11).
-TINY_MOTION = MotionInitConfig(enabled=True)
 # Geometry-guided spawns start undecided (M = 0.5), as MCMCStrategy's default.
 GEOMETRY_SPAWN = SpawnConfig(lifespan=0.1, mask_logit=0.0)
+# SGLD noise: 3DGS-MCMC's 5e5 is for scenes normalised to unit size; here the noise is shaped by
+# covariances in square metres, and at 5e5 faint Gaussians jump metres per step.
+NOISE_LR = 5e3
+# Moving LiDAR clusters start as Gaussians moving along their fitted path; their trajectories
+# learn slowly enough (traj_lr 5e-3) that Adam's noisy first steps keep the fitted velocities.
+MOTION_INIT = MotionInitConfig(enabled=True)
+MOTION_TRAJ_LR = 5e-3
+
+DEFAULT = TrainConfig(
+    data=DataConfig(cams=(2, 3)),  # both colour cameras supervise
+    init=InitConfig(surfel=True, motion=MOTION_INIT),  # flat discs on the LiDAR plane
+    strategy=MCMCStrategy(noise_lr=NOISE_LR),
+)
 
 TINY = TrainConfig(
     model=ModelConfig(poly_degree=2, fourier_degree=1),
     data=DataConfig(image_scale=0.5, lidar_stride=2),
-    init=InitConfig(voxel_size=0.35, max_gaussians=6000, spawn=TINY_SPAWN, motion=TINY_MOTION),
-    optim=OptimConfig(steps=600, means_lr=4e-3, mask_lr=0.1, opacity_lr=0.05, traj_lr=5e-3),
+    init=InitConfig(voxel_size=0.35, max_gaussians=6000, spawn=TINY_SPAWN, motion=MOTION_INIT),
+    optim=OptimConfig(steps=600, means_lr=4e-3, mask_lr=0.1, opacity_lr=0.05,
+                      traj_lr=MOTION_TRAJ_LR),
     losses=LossConfig(ssim_lambda=0.0),
     virtual=VirtualConfig(count=4, fov_deg=90.0, width=64, height=32),
     sharpness=SharpnessSchedule(k_start=2.0, k_end=12.0, ramp_start=0.1, ramp_end=0.8),
-    # noise_lr: 3DGS-MCMC's 5e5 is for scenes normalised to unit size; the noise is shaped by
-    # each Gaussian's covariance, here in square metres of decimetre-sized Gaussians, and at 5e5
-    # faint Gaussians jumped metres per step: on a 40-frame urban chunk only 48-65 % of LiDAR
-    # points kept a live Gaussian within 0.5 m after 600 steps (5e3: 74-80 %, +0.9 point mIoU).
     strategy=MCMCStrategy(cap_max=9000, refine_start_iter=100, refine_stop_iter=500,
-                          noise_lr=5e3, refine_every=50, growth_rate=0.05, geometry_samples=512,
-                          explore_every=100, clone_every=200, spawn=GEOMETRY_SPAWN),
+                          noise_lr=NOISE_LR, refine_every=50, growth_rate=0.05,
+                          geometry_samples=512, explore_every=100, clone_every=200,
+                          spawn=GEOMETRY_SPAWN),
     log_every=25,
     checkpoint_every=200,
 )
@@ -196,15 +205,10 @@ TINY = TrainConfig(
 SMALL_MAX_WIDTH = 320  # px: a real KITTI camera trains at 320 x 97, not 620 x 188 (synthetic
 # cameras, 310 px wide, keep their 155 px): a step costs about what a synthetic one does
 
-# `tiny` scaled up for CPU benchmarks of label quality (benchmarks/quality.py): both cameras
-# supervise, and the chunk starts from 4x as many Gaussians on a coarser, complete voxel grid
-# (tiny's 6000 are a random subset of a finer one). Each measured on a 40-frame urban chunk,
-# one training seed: both cameras +1.5 point mIoU, more Gaussians +1.9 (2.5x the training time).
-# Like tiny it starts moving LiDAR clusters as moving Gaussians: on the urban chunk that took
-# point mIoU-19 16.6 -> 23.2 and AUGRC 35.9 -> 32.9 (one seed). Its 0.7 m voxels start as flat
-# discs on the local LiDAR plane (`surfel`): as balls, ground Gaussians beside parked cars rose
-# into the cars' pixels and took their class (urban chunk, seed 0: mIoU-19 23.2 -> 24.9, AUGRC
-# 32.3 -> 29.9, camera-seen points right 87.4 % -> 90.0 %, parking IoU 26 -> 40).
+# `tiny` scaled up for the CPU: both cameras supervise, and the chunk starts from 4x as many
+# Gaussians on a coarser, complete voxel grid (tiny's 6000 are a random subset of a finer one),
+# as flat discs on the local LiDAR plane (`surfel`): as balls, ground Gaussians beside parked
+# cars rose into the cars' pixels and took their class.
 SMALL = replace(
     copy.deepcopy(TINY),
     data=replace(TINY.data, cams=(2, 3), max_width=SMALL_MAX_WIDTH),

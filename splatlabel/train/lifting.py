@@ -1,9 +1,8 @@
 """Semantic lifting: after training, each Gaussian's semantics = what the 2D labels say it renders.
 
 Training fits rendered pixels, not individual Gaussians: a pixel's colour of soft labels is a blend
-of many Gaussians, and on a synthetic urban chunk only about half of the camera-seen Gaussians had
-the right argmax after training, although the rendered semantics were ≈ 88 % right. Point labels
-and occupancy read Gaussians one by one, so they inherited those errors.
+of many Gaussians, so a Gaussian's own argmax can be wrong where the rendered semantics are right.
+Point labels and occupancy read Gaussians one by one, so they would inherit those errors.
 
 Lifting replaces each Gaussian's probabilities by the mean of the 2D soft labels over every
 training view, weighted by the Gaussian's compositing weight w_i = α_i·T_i at each pixel (the
@@ -11,9 +10,6 @@ weight it has in the rendered image, occlusion included, at the view's time, so 
 lifted only where it is). The weights come from one differentiable render per view: with zero
 features f [N, K + 1] and the loss Σ_pixels f_rendered · [label, 1], the gradient w.r.t. f_i is
 [Σ w_i·label, Σ w_i]. Gaussians no view saw keep their trained logits.
-
-Measured on a 40-frame urban chunk (tiny preset, one camera): Gaussian argmax accuracy 48.5 % →
-71.4 %, point mIoU 9.2 → 14.8, for ≈ 4 s.
 """
 
 from __future__ import annotations

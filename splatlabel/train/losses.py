@@ -109,8 +109,7 @@ def regularisers(model: GaussianModel, rows: Tensor | None = None) -> dict[str, 
     Why restrict them: under Adam a small gradient of constant sign moves a parameter at the full
     learning rate. A Gaussian out of view gets only regulariser gradients, so averaging over all
     Gaussians drives every rarely seen one's opacity, scale, mask and trajectory to zero at full
-    speed between its views (measured on a 40-frame urban chunk: median opacity of live Gaussians
-    0.5 → 0.04 in 600 steps).
+    speed between its views.
     """
     p = model.params
     if rows is not None:

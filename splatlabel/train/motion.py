@@ -1,4 +1,4 @@
-"""Motion-aware LiDAR initialisation without boxes (issue 5; paper Sec. III, temporal manifold).
+"""Motion-aware LiDAR initialisation without boxes (paper Sec. III, temporal manifold).
 
 The chunk's accumulated LiDAR leaves a trail of a moving actor: one copy of it per frame. Started
 as static Gaussians on every voxel of that trail, the optimiser only needs to shorten lifespans,
@@ -8,10 +8,8 @@ and nothing moves. Here the trail is found and replaced by Gaussians that move:
    ``min_free_frames`` other sweeps within ``free_space.sweep_window`` frames saw through its
    place (their range image's nearest return lies well beyond it, ``splatlabel.extract.carry``).
    A static surface is rarely seen through; the place a moving actor left, by nearly every later
-   sweep, however slowly it moves and however long it is. (An earlier test, no point of a frame
-   ``far_frames`` away in the point's dilated 0.4 m voxel, missed most of a 4.5 m car moving
-   under 0.75 m/frame and every walker: on the crowded benchmark scene it caught 2 % of the
-   moving cars' points and none of the walkers'; this one 86 % and 73 %.)
+   sweep, however slowly it moves and however long it is (a test of whether its place is empty
+   at another frame misses slow or long actors, which still overlap their earlier place).
 2. ``frame_clusters``: dynamic points are clustered per frame (touching occupied cells);
 3. ``link_tracks`` links clusters of consecutive frames by nearest centroid within a max speed,
    ``fit_path`` fits each track's centroid path (least squares, polynomial in t − τ) and
@@ -27,7 +25,7 @@ Shapes: points are world metres float [P, 3], frame indices int [P], times norma
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -49,9 +47,9 @@ class MotionInitConfig:
 
     enabled: bool = False  # find moving LiDAR clusters and start them as moving Gaussians
     free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)  # range images whose
-    # rays test whether a place was empty at another sweep's time (its enabled flag is unused)
+    # rays test whether a place was empty at another sweep's time
     min_free_frames: int = 3  # other sweeps that must see through a point for it to be dynamic
-    # (2 let 2.6x as many static points through on the crowded scene, with the same recall)
+    # (fewer let many more static points through, at no gain in recall)
     ground_cell: float = 1.0  # m, cells of the ground height map (lowest point, 3x3-dilated)
     ground_clearance: float = 0.3  # m, points this close above the ground are never dynamic
     cluster_radius: float = 1.0  # m, dynamic points this close join one cluster
@@ -110,7 +108,7 @@ def dynamic_points(points: np.ndarray, frame: np.ndarray, sweeps: list[np.ndarra
     sweeps: F arrays [P_f, 3] in LiDAR coordinates; poses [F, 4, 4] LiDAR -> world.
     """
     elevated = np.flatnonzero(above_ground(points, config))  # the ground under movers is hidden
-    free = replace(config.free_space, enabled=True)
+    free = config.free_space
     ranges = ((f, free_space(scan, pose, free))
               for f, (scan, pose) in enumerate(zip(sweeps, poses, strict=True)))
     count = seen_through(points[elevated], frame[elevated], ranges, free.sweep_window)

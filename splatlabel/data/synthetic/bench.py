@@ -24,7 +24,7 @@ from .scene import build_scene
 from .sensors import lidar_rays, render_camera, simulate_scan
 from .writer import CAMERAS
 
-TARGET_S_PER_200 = 60.0  # the budget for 200 frames on 2 cores
+TARGET_S_PER_200 = 60.0  # the generator's budget for 200 frames on 2 cores
 STAGE_FRAMES = 5  # frames timed stage by stage
 
 

@@ -1,0 +1,419 @@
+"""The generated blocks of ``benchmarks/README.md``: each a function of the committed results
+directory that returns the block's Markdown (``render_readme.py`` writes them in place).
+
+Quality blocks re-read a report's runs with ``quality_report.load_report`` and judge them with
+the current rules (``quality_judging``), as ``quality.py --rerender`` does; the other blocks read
+the JSON their benchmark script wrote with ``--json``.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import textwrap
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from quality import ablation_key
+from quality_judging import Judgement, judge
+from quality_report import (
+    LoadedReport,
+    ablation_table,
+    load_report,
+    summary_values,
+    targets_table,
+    variance_table,
+    variant_table,
+)
+from suites import ABLATIONS, DEGRADE_RULE, SUITES, Suite
+
+from splatlabel.eval.tables import markdown_table
+from splatlabel.eval.verdicts import INPUT_ROW, PROJECTION, SPLATLABEL, VOTING, fmt
+
+# the result directories whose figures the README shows (the latest run of each benchmark)
+KITTI_REAL = "kitti-real"
+STANDARD = "standard-seed0"
+URBAN_SEEDS = "urban-seeds0-2"
+HIGHWAY_HARD_LABELS = "ablations-highway-hard-labels-seed0"
+KITTI_MINI = "kitti-mini-seed0"
+REAL_COLUMNS = ("mIoU-19", "mIoU-19 camera", "mIoU-19 own_view", "mIoU-19@65.3", "AUGRC all",
+                "AUGRC camera", "AUGRC own_view")  # means of the real-data suite
+SYNTHETIC_COLUMNS = ("mIoU-19", "mIoU-19@65.3", "AUGRC all", "AUGRC camera", "occ IoU",
+                     "occ mIoU-19", "trail fraction")  # means of the suites with voxel labels
+PER_SCENE_MIN_SCENES = 2  # a per-scene table is shown only for this many scenes or more
+LINE_LENGTH = 100  # the README's prose and command lines are wrapped at this many characters
+CONTINUED = " \\"  # end of a shell line that the next one continues
+CONTINUATION_INDENT = "    "  # start of a continued shell line
+
+
+@dataclass(frozen=True)
+class QualityResult:
+    """One committed label-quality report, loaded and judged."""
+
+    name: str  # its directory under results/
+    suite: Suite  # the suite it ran
+    report: LoadedReport  # its runs, wall time and stamp
+    judgement: Judgement  # the verdicts of the current rules
+
+
+def quality_result(results: Path, name: str) -> QualityResult:
+    path = results / name / "report.json"
+    suite = SUITES[json.loads(path.read_text())["suite"]]
+    report = load_report(suite, path)
+    return QualityResult(name, suite, report, judge(suite, report.scenes))
+
+
+def reproduce_command(q: QualityResult) -> str:
+    """The quality.py command line that measures what the report holds."""
+    args = ["python benchmarks/quality.py", f"--suite {q.suite.name}",
+            f"--out benchmarks/results/{q.name}"]
+    names = [s.spec.name for s in q.report.scenes]
+    if names != [s.name for s in q.suite.scenes]:
+        args.append(f"--scenes {','.join(names)}")
+    stamp = q.report.stamp
+    if stamp is not None and stamp.preset != q.suite.splatlabel.preset:
+        args.append(f"--preset {stamp.preset}")
+    if stamp is not None:
+        args.append(f"--seeds {','.join(str(s) for s in stamp.seeds)}")
+    variants = {r.variant for s in q.report.scenes for r in s.runs if r.role == "ablation"}
+    keys = [ablation_key(v) for v in ABLATIONS if v.name in variants]
+    if len(keys) == len(ABLATIONS):
+        args.append("--ablations")
+    elif keys:
+        args.append(f"--ablations {','.join(keys)}")
+    return shell_lines(args)
+
+
+def shell_lines(args: list[str]) -> str:
+    """Command-line arguments joined into lines of at most LINE_LENGTH, continued with \\."""
+    lines = [args[0]]
+    for arg in args[1:]:
+        if len(lines[-1]) + len(" " + arg) + len(CONTINUED) > LINE_LENGTH:
+            lines[-1] += CONTINUED
+            lines.append(CONTINUATION_INDENT + arg)
+        else:
+            lines[-1] += " " + arg
+    return "\n".join(lines)
+
+
+def wrapped(text: str) -> str:
+    """A paragraph wrapped to the README's line length."""
+    return textwrap.fill(text, LINE_LENGTH, break_long_words=False, break_on_hyphens=False)
+
+
+def source_line(q: QualityResult, command: bool = True) -> str:
+    """Where a table's figures come from, when they were measured and (with `command`) how to
+    measure them again."""
+    stamp = q.report.stamp
+    measured = (f"measured {stamp.utc} on `{stamp.host}` ({stamp.cpu}) in "
+                f"{q.report.seconds / 60:.1f} min, preset `{stamp.preset}`, training seeds "
+                f"{list(stamp.seeds)}" if stamp is not None
+                else f"{q.report.seconds / 60:.1f} min")
+    source = f"From [`results/{q.name}/report.md`](results/{q.name}/report.md) ({measured})"
+    if not command:
+        return wrapped(source + ".")
+    return "\n".join([wrapped(source + ", reproduced by:"), "", "```", reproduce_command(q),
+                      "```"])
+
+
+def json_source(path: str, details: str = "") -> str:
+    return wrapped(f"From [`results/{path}`](results/{path}).{details}")
+
+
+def quality_targets(q: QualityResult) -> str:
+    return "\n".join([source_line(q), "", targets_table(q.judgement.checks, "reference")])
+
+
+def mean_rows(q: QualityResult, columns: tuple[str, ...]) -> list[list[str]]:
+    """Per main row (and the 2D input where measured): its figures averaged over the scenes."""
+    names = [INPUT_ROW] + [r.name for r in q.report.scenes[0].runs if r.role == "main"]
+    rows = []
+    for name in names:
+        cells = []
+        for column in columns:
+            values = [v for s in q.report.scenes
+                      if (v := summary_values(s, name).get(column)) is not None]
+            cells.append(fmt(statistics.fmean(values)) if values else "–")
+        if any(c != "–" for c in cells):
+            rows.append([name, *cells])
+    return rows
+
+
+def per_scene_rows(q: QualityResult, columns: tuple[str, ...]) -> list[list[str]]:
+    return [[s.spec.name, r.name, *(fmt(summary_values(s, r.name).get(c)) for c in columns)]
+            for s in q.report.scenes for r in s.runs if r.role == "main"]
+
+
+def means_caption(scenes: int, columns: tuple[str, ...]) -> str:
+    what = f"Means over the {scenes} scenes" if scenes > 1 else "The one scene"
+    trails = "; trail fraction: trail voxels per moving-actor voxel" if (
+        "trail fraction" in columns) else ""
+    return wrapped(f"{what} (percent; AUGRC x 100, lower is better{trails}):")
+
+
+def quality_means(q: QualityResult, columns: tuple[str, ...], per_scene: bool = True) -> str:
+    """Means over the scenes, and with `per_scene` each scene's figures where there are several."""
+    parts = [means_caption(len(q.report.scenes), columns), "",
+             markdown_table(["labeller", *columns], mean_rows(q, columns))]
+    if per_scene and len(q.report.scenes) >= PER_SCENE_MIN_SCENES:
+        parts += ["", "Per scene:", "",
+                  markdown_table(["scene", "labeller", *columns], per_scene_rows(q, columns))]
+    return "\n".join(parts)
+
+
+def degrade_rule() -> str:
+    r = DEGRADE_RULE
+    return wrapped(
+        "An ablation degrades a metric when its change for the worse (variant − full run, same "
+        "scene and training seed; over several scenes, the mean change) exceeds "
+        f"{r.seed_k:g} × the full run's standard deviation of that metric over training seeds and "
+        f"is at least {r.floor:g} points; where no seed spread was measured, the {r.floor:g}-point "
+        "floor alone decides.")
+
+
+def pair(values: dict, other: dict, key: str, other_key: str | None = None) -> str:
+    return f"{fmt(values.get(key))} / {fmt(other.get(other_key or key))}"
+
+
+def ratio(values: dict, other: dict, key: str) -> str:
+    a, b = values.get(key), other.get(key)
+    return "–" if a is None or not b else f"{a / b:.3f}"
+
+
+def real_sequence_rows(q: QualityResult) -> list[list[str]]:
+    rows = []
+    for s in q.report.scenes:
+        sl, vote, proj = (summary_values(s, n) for n in (SPLATLABEL, VOTING, PROJECTION))
+        spread = q.judgement.variance.get(s.spec.name, {})
+        stds = [f"± {fmt(spread[m]['std'])}" if m in spread else "–"
+                for m in ("AUGRC all", "mIoU-19")]
+        rows.append([s.spec.name, pair(sl, vote, "AUGRC all"), ratio(sl, vote, "AUGRC all"),
+                     pair(sl, vote, "mIoU-19"), pair(sl, proj, "mIoU-19 camera",
+                                                     "mIoU-19 own_view"), ", ".join(stds)])
+    return rows
+
+
+def kitti_real_sequences(results: Path) -> str:
+    q = quality_result(results, KITTI_REAL)
+    table = markdown_table(["sequence", "AUGRC all: SplatLabel / voting", "ratio",
+                            "mIoU-19 all: SplatLabel / voting",
+                            f"mIoU-19 camera: SplatLabel / {INPUT_ROW}",
+                            "seed std (AUGRC, mIoU-19)"], real_sequence_rows(q))
+    return "\n".join([quality_means(q, REAL_COLUMNS, per_scene=False), "", "Per sequence "
+                      "(SplatLabel's first training seed):", "", table])
+
+
+def kitti_real_ablations(results: Path) -> str:
+    q = quality_result(results, KITTI_REAL)
+    return "\n".join([degrade_rule(), "", "Mean change over the sequences:", "",
+                      variant_table(q.judgement.variant_verdicts), "", "Per sequence:", "",
+                      ablation_table(q.judgement.ablations)])
+
+
+def camera_split(entry: dict, labeller: str) -> tuple[float, float, int, int]:
+    """(% right inside the cameras, % right outside, points inside, points outside)."""
+    def accuracy(bins: list) -> tuple[float, int]:
+        points = sum(n for _, _, n in bins)
+        return (sum(a * n for a, _, n in bins) / points if points else 0.0), points
+
+    inside, n_in = accuracy(entry["distance"][labeller]["camera"])
+    outside, n_out = accuracy(entry["distance"][labeller]["outside"])
+    return inside, outside, n_in, n_out
+
+
+def kitti_real_breakdown(results: Path) -> str:
+    """Per sequence: the share of points outside every camera and how many each labeller gets
+    right inside and outside the cameras (results/kitti-real/breakdown.json)."""
+    breakdown = json.loads((results / KITTI_REAL / "breakdown.json").read_text())
+    rows = []
+    for scene, entry in breakdown.items():
+        split = {lab: camera_split(entry, lab) for lab in entry["distance"]}
+        _, _, n_in, n_out = next(iter(split.values()))
+        rows.append([scene, f"{100 * n_out / (n_in + n_out):.0f} %"]
+                    + [f"{split[lab][0]:.1f}" for lab in split]
+                    + [f"{split[lab][1]:.1f}" for lab in split])
+    labellers = list(next(iter(breakdown.values()))["distance"])
+    header = (["sequence", "points outside the cameras"]
+              + [f"% right in camera: {lab}" for lab in labellers]
+              + [f"% right outside: {lab}" for lab in labellers])
+    return "\n".join([json_source(f"{KITTI_REAL}/breakdown.json", " Per class and by distance: "
+                                  f"[`breakdown.md`](results/{KITTI_REAL}/breakdown.md)."), "",
+                      markdown_table(header, rows)])
+
+
+def kitti_real_targets(results: Path) -> str:
+    return quality_targets(quality_result(results, KITTI_REAL))
+
+
+def standard_targets(results: Path) -> str:
+    return quality_targets(quality_result(results, STANDARD))
+
+
+def standard_scenes(results: Path) -> str:
+    return quality_means(quality_result(results, STANDARD), SYNTHETIC_COLUMNS)
+
+
+def standard_ablations(results: Path) -> str:
+    """The ablations of the standard run (first scene) and the hard-label run on highway."""
+    parts = [degrade_rule(), ""]
+    for name in (STANDARD, HIGHWAY_HARD_LABELS):
+        q = quality_result(results, name)
+        parts += [source_line(q, command=name != STANDARD), "",
+                  ablation_table(q.judgement.ablations), ""]
+    return "\n".join(parts).rstrip("\n")
+
+
+def standard_seeds(results: Path) -> str:
+    q = quality_result(results, URBAN_SEEDS)
+    return "\n".join([source_line(q), "", "SplatLabel over training seeds (mean ± std):", "",
+                      variance_table(q.judgement.variance)])
+
+
+def kitti_mini(results: Path) -> str:
+    q = quality_result(results, KITTI_MINI)
+    return "\n".join([quality_targets(q), "", quality_means(q, REAL_COLUMNS[:1] + (
+        "mIoU-19 camera", "mIoU-19@65.3", "recall@65.3", "AUGRC all", "AUGRC camera"))])
+
+
+def pictures(results: Path) -> str:
+    """The risk–coverage pictures of the first scene of each shown quality report."""
+    links = []
+    for name in (KITTI_REAL, STANDARD, KITTI_MINI):
+        q = quality_result(results, name)
+        scene = q.report.scenes[0]
+        links += [f"![{name}, {scene.spec.name}: risk–coverage](results/{name}/{f})"
+                  for f in scene.figures if f.endswith("risk_coverage.png")
+                  and (results / name / f).is_file()]
+    return "\n".join(links)
+
+
+SEGMENTER_CROPS = {"height": "image height", "256": "256 px", "188": "188 px"}
+
+
+def segmenter(results: Path) -> str:
+    """The 2D model's agreement with the projected LiDAR labels, per crop size and sequence."""
+    figures = json.loads((results / "segmenter" / "segmenter.json").read_text())
+    rows = []
+    for crop, sequences in figures.items():
+        for seq, rep in sequences.items():
+            s = rep["scores"]
+            rows.append([SEGMENTER_CROPS.get(crop, crop), seq, f"{s['points']:,}",
+                         f"{s['accuracy']:.1f}", f"{s['miou_present']:.1f}",
+                         f"{rep['best_temperature']:g}", f"{s['nll']:.3f}",
+                         f"{rep['seconds_per_image']:.2f}"])
+    return "\n".join([json_source("segmenter/segmenter.json"), "", markdown_table(
+        ["crops", "sequence", "points", "accuracy %", "mIoU % (present classes)",
+         "best temperature", "NLL there", "s / image"], rows)])
+
+
+def chunk_time_table(results: Path, folder: str) -> str:
+    """Where a chunk's training time goes, per chunk kind, width cap and thread count, from
+    `folder`/chunk_time.json (one `benchmarks/chunk_time.py` run)."""
+    source = f"{folder}/chunk_time.json"
+    figures = json.loads((results / source).read_text())
+    rows = [[name.rsplit(",", 1)[0], "×".join(str(v) for v in run["image_size"]),
+             str(run["threads"]), f"{run['steps_s']:.2f}", f"{run['init']:.1f}",
+             f"{run['lift']:.1f}", f"{run['per_chunk_frame_s']:.1f}"]
+            for name, run in figures["runs"].items()]
+    return "\n".join([json_source(source, f" Preset `{figures['preset']}`"
+                                  f", {figures['steps_run']} steps run, per chunk-frame scaled to "
+                                  f"{figures['full_steps']} steps."), "", markdown_table(
+                          ["chunk", "training image", "threads", "s / step", "init s", "lift s",
+                           "s per chunk-frame"], rows)])
+
+
+def chunk_time(results: Path) -> str:
+    """The `small` preset's chunk time (results/chunk-time/)."""
+    return chunk_time_table(results, "chunk-time")
+
+
+def chunk_time_default(results: Path) -> str:
+    """The paper-scale `default` preset's chunk time on the CPU (results/chunk-time-default/)."""
+    return chunk_time_table(results, "chunk-time-default")
+
+
+SHORT_DEFAULT_RUN = "kitti-00-default-600"  # the `default` preset at 600 steps on kitti-00
+SHORT_DEFAULT_METRICS = ("mIoU-19", "mIoU-19@65.3", "AUGRC all", "mIoU-19 camera", "s/frame")
+
+
+def short_default_run(results: Path) -> str:
+    """The `default` preset's shortened run on one real sequence beside the `small` runs of the
+    committed kitti-real benchmark on the same sequence (same 2D input, same step count)."""
+    short = json.loads((results / SHORT_DEFAULT_RUN / "report.json").read_text())
+    small = json.loads((results / "kitti-real" / "report.json").read_text())
+    (scene,) = short["scenes"]
+    rows = []
+    for label, report, names in (("default", short, ("splatlabel",)),
+                                 ("small", small, ("splatlabel", "splatlabel seed 1")),
+                                 ("voting", small, ("voting",))):
+        for run in report["scenes"][scene]["runs"]:
+            if run["name"] in names:
+                head = run["headline"]
+                rows.append([f"{label}: {run['name']}", *(
+                    f"{head[m]:.2f}" for m in SHORT_DEFAULT_METRICS)])
+    return "\n".join([json_source(f"{SHORT_DEFAULT_RUN}/report.json", f" Sequence `{scene}`; "
+                                  "`small` and voting from `results/kitti-real/report.json`."),
+                      "", markdown_table(["run", *SHORT_DEFAULT_METRICS], rows)])
+
+
+def checkpoints(results: Path) -> str:
+    """A real chunk's checkpoint size and the time of its copy into each store."""
+    figures = json.loads((results / "checkpoints" / "checkpoint_cost.json").read_text())
+    rows = []
+    for store, f in figures["figures"].items():
+        copies = f["checkpoint_upload_s"]
+        rows.append([store, f"{f['gaussians']:,}", f"{f['checkpoint_bytes'] / 1e6:.1f} MB",
+                     f"{sum(copies) / len(copies):.2f} s ({len(copies)} copies)",
+                     f"{f['steps'] / f['steps_run']:.2f} s"])
+    args = figures["args"]
+    return "\n".join([json_source("checkpoints/checkpoint_cost.json", f" Preset "
+                                  f"`{args['preset']}`, {args['steps']} steps, a checkpoint every "
+                                  f"{args['every']} steps."), "", markdown_table(
+                          ["store", "Gaussians", "checkpoint", "copy (mean, beside training)",
+                           "training step"], rows)])
+
+
+# pipeline.bench_scale's target names, in words with their unit
+SCALE_TARGETS = {"driver_ms_per_unit": "driver CPU per unit (ms)", "rss_gb": "peak driver RSS (GB)",
+                 "status_s": "`status` table (s)", "resume_s": "resume of the finished job (s)"}
+
+
+def scale_row(f: dict) -> list[str]:
+    job = f["job"]
+    return [f"{f['chunks']:,} ({job['units']:,})", f"{job['driver_ms_per_unit']:.1f} ms",
+            f"{job['units_per_s']:.0f} ({f['baseline']['tasks_per_s']:.0f})",
+            f"{job['first_dispatch_s']:.2f} s", f"{job['peak_rss_gb']:.2f} GB",
+            f"{f['status']['wall_s']:.2f} s / {f['status_verbose']['wall_s']:.2f} s",
+            f"{f['resume']['wall_s']:.2f} s",
+            f"{f['load_before'][0]:.1f} → {f['load_after'][0]:.1f}"]
+
+
+def scale(results: Path) -> str:
+    """The driver at scale, per plan size, and its targets (pipeline.bench_scale)."""
+    from pipeline.bench_scale import verdicts
+
+    runs = [json.loads(p.read_text()) for p in sorted((results / "scale").glob("scale_*.json"),
+                                                      key=lambda p: int(p.stem.split("_")[1]))]
+    table = markdown_table(["chunks (units)", "driver CPU per unit", "units/s (bare Ray tasks/s)",
+                            "first dispatch", "peak driver RSS", "`status` (table / -v)",
+                            "resume of the finished job", "load before → after"],
+                           [scale_row(f) for f in runs])
+    judged = [verdicts(f) for f in runs]
+    targets = [[SCALE_TARGETS.get(name, name), f"≤ {target:g}"]
+               + [f"{j[name][0]:.2f}: {'met' if j[name][2] else 'missed'}" for j in judged]
+               for name, (_, target, _) in judged[-1].items()]
+    return "\n".join([json_source("scale/"), "", table, "", markdown_table(
+        ["target", "bound", *(f"{f['chunks']:,} chunks" for f in runs)], targets)])
+
+
+BLOCKS: dict[str, Callable[[Path], str]] = {
+    "kitti-real-targets": kitti_real_targets, "kitti-real-sequences": kitti_real_sequences,
+    "kitti-real-ablations": kitti_real_ablations, "kitti-real-breakdown": kitti_real_breakdown,
+    "standard-targets": standard_targets, "standard-scenes": standard_scenes,
+    "standard-ablations": standard_ablations, "standard-seeds": standard_seeds,
+    "kitti-mini": kitti_mini, "pictures": pictures, "segmenter": segmenter,
+    "chunk-time": chunk_time, "chunk-time-default": chunk_time_default,
+    "short-default-run": short_default_run,
+    "checkpoints": checkpoints, "scale": scale,
+}  # block name in the README's markers -> its function of the results directory

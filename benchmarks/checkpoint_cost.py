@@ -21,15 +21,13 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from suites import shared_data_dir
 
-from suites import shared_data_dir  # noqa: E402
-
-from pipeline.bench_scale import start_moto  # noqa: E402
-from pipeline.config import tiny_job  # noqa: E402
-from pipeline.dag import run_job  # noqa: E402
-from pipeline.library import STAGES  # noqa: E402
-from pipeline.stages import StageSpec  # noqa: E402
+from pipeline.bench_scale import start_moto
+from pipeline.config import tiny_job
+from pipeline.dag import run_job
+from pipeline.library import STAGES
+from pipeline.stages import StageSpec
 
 SHARED = shared_data_dir() / "semantickitti-mini"  # $SPLATLABEL_SHARED_DATA or ../shared/data
 TRAIN_STAGES = ("split", "precompute", "train")  # what a checkpoint needs; labelling left out

@@ -9,7 +9,6 @@ file's, then the command line's in the order given.
 from __future__ import annotations
 
 import argparse
-import difflib
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, fields
@@ -17,7 +16,15 @@ from pathlib import Path
 from typing import Any
 
 from splatlabel.errors import ConfigError, SplatLabelError
-from splatlabel.utils.configtree import Leaf, field_docs, flatten, leaves, parse_text, type_name
+from splatlabel.utils.configtree import (
+    Leaf,
+    field_docs,
+    flatten,
+    leaves,
+    nearest_path,
+    parse_text,
+    type_name,
+)
 
 from .config import (
     DEFAULT_PRESET,
@@ -265,9 +272,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     if unknown:
         options = [o for a in parser._actions for o in a.option_strings]
         name = unknown[0].split("=", 1)[0]
-        near = difflib.get_close_matches(name, options, n=1, cutoff=0.0)
+        near = nearest_path(name, options)
         parser.error(f"unrecognized argument {unknown[0]!r}"
-                     + (f"; nearest valid option: {near[0]}" if near else ""))
+                     + (f"; nearest valid option: {near}" if near else ""))
     return args
 
 

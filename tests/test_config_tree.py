@@ -107,3 +107,13 @@ def test_an_unknown_option_names_the_nearest_valid_one(capsys):
     with pytest.raises(SystemExit):
         parse_args(["--out", "x", "--train.optim.stepz", "3"])
     assert "nearest valid option: --train.optim.steps" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parse_args(["--out", "x", "--train.steps", "3"])  # a field in the wrong group
+    assert "nearest valid option: --train.optim.steps" in capsys.readouterr().err
+
+
+def test_an_unknown_key_in_the_wrong_group_names_the_field_where_it_lives():
+    with pytest.raises(ConfigError, match="nearest valid key: train.strategy.cap_max"):
+        base_job({"train.optim.cap_max": 100})
+    with pytest.raises(ConfigError, match="nearest valid key: train.optim.steps"):
+        base_job({"train.optim.stpes": 100})

@@ -30,6 +30,7 @@ TRUE_WORDS = ("true", "yes", "on", "1")  # command-line spellings of a true bool
 FALSE_WORDS = ("false", "no", "off", "0")  # ...and of a false one
 NONE_WORDS = ("none", "null")  # command-line spellings of None for optional fields
 LIST_SEPARATOR = ","  # command-line tuples: comma-separated items
+NAME_MATCH_CUTOFF = 0.8  # difflib ratio for an unknown key's last name to count as a misspelt field
 
 
 @dataclass(frozen=True)
@@ -122,21 +123,24 @@ def flatten(values: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def with_values(tree: Any, values: Mapping[str, Any], prefix: str = "") -> Any:
+def with_values(tree: Any, values: Mapping[str, Any], prefix: str = "",
+                root: Any = None) -> Any:
     """A copy of the tree with the dotted-path values set (each checked against its field's
     type; a group may be given whole, as an instance of its class); ConfigError names an
-    unknown path and the nearest valid one."""
+    unknown path and the nearest valid one of the whole tree (`root`, where `tree` is a group
+    of it at `prefix`)."""
+    root = tree if root is None else root
     grouped: dict[str, dict[str, Any]] = {}
     direct: dict[str, Any] = {}
     names = {f.name: f for f in settable_fields(tree)}
     for path, value in flatten(values).items():
         head, _, rest = path.partition(".")
         if head not in names:
-            raise unknown_path(tree, prefix, path)
+            raise unknown_path(root, f"{prefix}{path}")
         child = getattr(tree, head)
         if rest:
             if not is_tree(child):
-                raise unknown_path(tree, prefix, path)
+                raise unknown_path(root, f"{prefix}{path}")
             grouped.setdefault(head, {})[rest] = value
         elif is_tree(child) and isinstance(value, type(child)):
             direct[head] = value  # a whole group, already typed
@@ -146,17 +150,34 @@ def with_values(tree: Any, values: Mapping[str, Any], prefix: str = "") -> Any:
         else:
             direct[head] = coerce(value, field_types(type(tree))[head], f"{prefix}{head}")
     for head, sub in grouped.items():  # on top of the group when it was also given whole
-        direct[head] = with_values(direct.get(head, getattr(tree, head)), sub, f"{prefix}{head}.")
+        direct[head] = with_values(direct.get(head, getattr(tree, head)), sub, f"{prefix}{head}.",
+                                   root)
     return dataclasses.replace(tree, **direct) if direct else tree
 
 
-def unknown_path(tree: Any, prefix: str, path: str) -> ConfigError:
-    """The error for a path the tree does not have, naming the nearest valid one."""
-    known = [leaf.path for leaf in leaves(tree, prefix)]
-    wanted = f"{prefix}{path}"
-    near = difflib.get_close_matches(wanted, known, n=1, cutoff=0.0)
-    hint = f"; nearest valid key: {near[0]}" if near else ""
+def unknown_path(root: Any, wanted: str) -> ConfigError:
+    """The error for a path the tree `root` does not have, naming its nearest valid one."""
+    near = nearest_path(wanted, [leaf.path for leaf in leaves(root)])
+    hint = f"; nearest valid key: {near}" if near else ""
     return ConfigError(f"unknown configuration key {wanted!r}{hint}")
+
+
+def nearest_path(wanted: str, known: list[str]) -> str | None:
+    """The dotted path (or --option) of `known` nearest `wanted`: by the last name first, so a
+    field put in the wrong group finds its group, else by the whole path."""
+    by_name: dict[str, list[str]] = {}
+    for path in known:
+        by_name.setdefault(last_name(path), []).append(path)
+    names = difflib.get_close_matches(last_name(wanted), list(by_name), n=1,
+                                      cutoff=NAME_MATCH_CUTOFF)
+    candidates = by_name[names[0]] if names else known
+    near = difflib.get_close_matches(wanted, candidates, n=1, cutoff=0.0)
+    return near[0] if near else None
+
+
+def last_name(path: str) -> str:
+    """The field name a dotted path or --option ends with."""
+    return path.rpartition(".")[2].lstrip("-")
 
 
 def optional_inner(tp: Any) -> Any | None:

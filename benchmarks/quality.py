@@ -69,7 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "rule, the node's CPUs); 1 lets two benchmark processes share two cores")
     p.add_argument("--job-inline", action="store_true", help="run the job with --inline (no Ray)")
     p.add_argument("--keep-stores", action="store_true", help="continue SplatLabel runs from their "
-                   "stores (the job skips what it finished) instead of starting them afresh")
+                   "stores (the job skips what it finished) and keep finished baselines, instead "
+                   "of starting them afresh")
     p.add_argument("--max-scenes", type=int, help="only the first N scenes of the suite")
     p.add_argument("--scenes", type=parse_list, help="only these scenes of the suite, by name "
                    "(comma list; ablations run on the first of them)")

@@ -24,6 +24,7 @@ from splatlabel.eval.verdicts import SPLATLABEL
 JOB_SCRIPT = REPO_ROOT / "jobs" / "label_sequence.py"
 LOG_TAIL_CHARS = 400  # characters of a failed command's output quoted in the report
 SCENE_DONE = ".generated"  # marker written once a synthetic scene is completely generated
+BASELINE_DONE = ".done"  # marker (its wall seconds) written into a baseline's finished output
 FULL = SPLATLABEL  # row name of the full SplatLabel run (training seed = the suite's first)
 
 
@@ -31,7 +32,7 @@ FULL = SPLATLABEL  # row name of the full SplatLabel run (training seed = the su
 class LabellerRun:
     """One labeller run on one scene, and its scores (None until evaluated)."""
 
-    labeller: str  # projection | voting | splatlabel
+    labeller: str  # a LABELLERS name: projection | voting | views+completion | splatlabel
     name: str  # row name: the labeller, "splatlabel seed 1", "splatlabel −gated mask", ...
     pred_dir: Path  # prediction directory (predictions/, confidence/, voxels/)
     status: str = "ok"  # "ok", or why there are no numbers ("not available: ...", "failed: ...")
@@ -108,7 +109,13 @@ def prepare_scene(spec: SceneSpec, work: Path) -> tuple[Path, float]:
 
 
 def run_baseline(labeller: str, seq_dir: Path, out: Path, suite: Suite, frames: int) -> LabellerRun:
-    """Projection or voting baseline through its command line."""
+    """A baseline (projection, voting, views+completion) through its command line; with
+    `keep_stores`, a run that finished before (its BASELINE_DONE marker) is reused."""
+    marker = out / BASELINE_DONE
+    if suite.splatlabel.keep_stores and marker.is_file():
+        seconds = float(marker.read_text())
+        return LabellerRun(labeller, labeller, out, seconds=seconds, frames=frames,
+                           stages={labeller: seconds})
     shutil.rmtree(out, ignore_errors=True)
     result = run_python(["-m", "splatlabel.baselines", labeller, "--sequence", str(seq_dir),
                          "--out", str(out), *suite.semantics.flags()],
@@ -117,6 +124,8 @@ def run_baseline(labeller: str, seq_dir: Path, out: Path, suite: Suite, frames: 
                       stages={labeller: result.seconds})
     if result.rc != 0:
         run.status = f"failed: exit {result.rc}: {result.tail()}"
+    else:
+        marker.write_text(f"{result.seconds:.3f}\n")
     return run
 
 

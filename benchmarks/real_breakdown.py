@@ -3,12 +3,15 @@
     python benchmarks/real_breakdown.py --work DIR [--json OUT]
 
 DIR is the work directory of a `benchmarks/quality.py --suite kitti-real` run (one folder per
-scene holding `projection/`, `voting/` and `store-seed0/`). For every scene,
+scene holding `projection/`, `voting/`, `views+completion/` and `store-seed0/`). For every scene,
 printed as Markdown:
 
 * per-class IoU in the `own_view` domain (the points a camera of their own frame sees, where the
-  2D model labels them directly) of the 2D input (the projection baseline there), voting and
-  SplatLabel;
+  2D model labels them directly) of the 2D input (the projection baseline there), voting,
+  views+completion and SplatLabel;
+* per class, the share of the points outside every camera that each labeller gets right (there
+  only the geometric completion labels; it is fitted per chunk on that chunk's camera votes, so
+  no ground truth of the sequence it labels was seen);
 * point accuracy by distance from the sensor, inside the camera domain and outside it (points no
   camera saw in any frame), and each labeller's share of labelled points there.
 """
@@ -21,7 +24,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from suites import shared_data_dir
+from suites import KITTI_REAL, shared_data_dir
 
 from splatlabel.classes import SEMANTICKITTI19, raw_to_index
 from splatlabel.data import open_sequence
@@ -34,10 +37,11 @@ from splatlabel.eval.points import (
 )
 from splatlabel.eval.tables import markdown_table
 
-SUITE_SEQUENCES = {"kitti-00": "00", "kitti-01": "01", "kitti-04": "04", "kitti-07": "07"}
 SHARED = shared_data_dir() / "semantickitti-mini"  # $SPLATLABEL_SHARED_DATA or ../shared/data
+SUITE_SEQUENCES = {s.name: Path(s.shared).name for s in KITTI_REAL.scenes}  # scene -> sequence
 DISTANCE_EDGES = (0.0, 10.0, 20.0, 40.0, np.inf)  # metres from the sensor
-LABELLERS = {"2D input": "projection", "voting": "voting", "SplatLabel": "store-seed0"}
+LABELLERS = {"2D input": "projection", "voting": "voting", "views+completion": "views+completion",
+             "SplatLabel": "store-seed0"}  # row name -> folder of the run in a scene's work dir
 
 
 def prediction_dir(scene: Path, folder: str, seq: str) -> Path:
@@ -61,6 +65,16 @@ def class_iou(points, domain: str) -> tuple[np.ndarray, np.ndarray]:
         points.gt19[inside], minlength=len(SEMANTICKITTI19))
 
 
+def outside_recall(points) -> list[float]:
+    """Per class, the share of its points outside every camera that are labelled right (NaN
+    where the class has none there)."""
+    outside = ~points.domains["camera"]
+    gt, pred = points.gt19[outside], points.pred19[outside]
+    total = np.bincount(gt, minlength=len(SEMANTICKITTI19))
+    right = np.bincount(gt[pred == gt], minlength=len(SEMANTICKITTI19))
+    return [float(r / t) if t else float("nan") for r, t in zip(right, total, strict=True)]
+
+
 def by_distance(points, dist: np.ndarray) -> dict[str, list]:
     """Per domain (camera / outside), per distance bin: [accuracy %, labelled %, points]."""
     out = {}
@@ -80,7 +94,8 @@ def by_distance(points, dist: np.ndarray) -> dict[str, list]:
 def scene_breakdown(scene: Path, seq_name: str) -> dict:
     seq = open_sequence(SHARED / "sequences" / seq_name)
     dist = distances(seq)
-    result = {"classes": {}, "distance": {}, "gt_points": None}
+    result = {"classes": {}, "outside": {}, "distance": {}, "gt_points": None,
+              "outside_points": None}
     frames = labelled_frames(seq)
     masks = frame_domains(seq, frames, PointEvalConfig())  # once for the three labellers
     for label, folder in LABELLERS.items():
@@ -89,6 +104,9 @@ def scene_breakdown(scene: Path, seq_name: str) -> dict:
         iou, count = class_iou(points, "own_view")
         result["classes"][label] = iou.tolist()
         result["gt_points"] = count.tolist()
+        result["outside"][label] = outside_recall(points)
+        result["outside_points"] = np.bincount(points.gt19[~points.domains["camera"]],
+                                               minlength=len(SEMANTICKITTI19)).tolist()
         result["distance"][label] = by_distance(points, dist)
     return result
 
@@ -98,6 +116,15 @@ def class_table(result: dict) -> str:
                                                 for lab in LABELLERS]
             for k, c in enumerate(SEMANTICKITTI19) if result["gt_points"][k] > 0]
     return markdown_table(["class (own_view)", "points", *LABELLERS], rows)
+
+
+def outside_table(result: dict) -> str:
+    """Per class: % of its points outside every camera labelled right, per labeller."""
+    labellers = [lab for lab in LABELLERS if lab in result["outside"]]
+    rows = [[c, str(result["outside_points"][k])] + [f"{100 * result['outside'][lab][k]:.1f}"
+                                                     for lab in labellers]
+            for k, c in enumerate(SEMANTICKITTI19) if result["outside_points"][k] > 0]
+    return markdown_table(["class (outside the cameras)", "points", *labellers], rows)
 
 
 def distance_table(result: dict) -> str:
@@ -123,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         if (args.work / scene).is_dir():
             results[scene] = scene_breakdown(args.work / scene, seq)
             print(f"## {scene}\n\n{class_table(results[scene])}\n\n"
-                  f"{distance_table(results[scene])}\n", flush=True)
+                  f"{outside_table(results[scene])}\n\n{distance_table(results[scene])}\n",
+                  flush=True)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=1))

@@ -15,7 +15,8 @@ from pathlib import Path
 from splatlabel.eval.verdicts import DegradeRule, RealTargets, SyntheticTargets
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-LABELLERS = ("projection", "voting", "splatlabel")  # every labeller the harness knows
+LABELLERS = ("projection", "voting", "views+completion", "splatlabel")  # every labeller the
+# harness knows; views+completion is SplatLabel without Gaussians (what they add is the gap)
 SHARED_DATA_ENV = "SPLATLABEL_SHARED_DATA"  # same override as tests/conftest.py
 # The real pretrained Cityscapes DeepLab, under the shared models directory beside shared/data.
 CITYSCAPES_MODEL = "deeplab-cityscapes/deeplab_mobilenet_edgetpu_slim_cityscapes_quant.tflite"
@@ -75,8 +76,9 @@ class SplatLabelSettings:
     inline: bool = False  # --inline: every stage in one process, without Ray (tests, debugging)
     num_cpus: int | None = 2  # --num-cpus of the embedded Ray (None: all)
     train_cpus: int | None = None  # --train-cpus, torch threads per training (None: the job's rule)
-    keep_stores: bool = False  # reuse a run's store (the job resumes what it finished) instead
-    # of deleting it first: continue a benchmark that was stopped, on unchanged code
+    keep_stores: bool = False  # reuse a run's store (the job resumes what it finished) and the
+    # baselines that finished, instead of deleting them first: continue a benchmark that was
+    # stopped, on unchanged code
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,7 @@ class Suite:
     semantics: SemanticsSpec = field(default_factory=SemanticsSpec)  # the 2D source of all
     ablation_scenes: int = 1  # ablations run on this many first scenes (they cost a job each)
     note: str = ""  # printed at the top of the report
-    targets: str = "synthetic"  # which targets are judged: synthetic (issue 9) | real (issue 18)
+    targets: str = "synthetic"  # which targets are judged: synthetic | real
 
 
 @dataclass(frozen=True)
@@ -132,23 +134,24 @@ KITTI_MINI = Suite(
           "**these are not SAM 3 numbers**. The sample has no voxel labels: no occupancy scores."),
 )
 
+REAL_SEQUENCES = ("00", "01", "03", "04", "06", "07", "09")  # the shared real sample's sequences
 SEGMENTER_NOTE = ("2D soft labels: a real pretrained Cityscapes DeepLab (`segmenter` source, "
                   "the shipped Cityscapes class map), the same for every labeller. The row "
                   "`2D input` is that model's own label at each point its frame's cameras see "
                   "(the projection baseline in the `own_view` domain).")
 
-# The real-data benchmark: the four shared SemanticKITTI sequences (10 frames each, one chunk),
+# The real-data benchmark: the seven shared SemanticKITTI sequences (10 frames each, one chunk),
 # a real 2D model for every labeller, SplatLabel over three training seeds, and the hard-label
 # ablation on every sequence (soft logits of a real model carry more than their argmax).
 KITTI_REAL = Suite(
     name="kitti-real",
     scenes=tuple(SceneSpec(f"kitti-{s}", shared=f"semantickitti-mini/sequences/{s}")
-                 for s in ("00", "01", "04", "07")),
+                 for s in REAL_SEQUENCES),
     splatlabel=SplatLabelSettings(preset="small", seeds=(0, 1, 2)),
     semantics=SemanticsSpec(source="segmenter", model=CITYSCAPES_MODEL),
-    ablation_scenes=4,
-    note=("The four real SemanticKITTI sequences of the shared sample (00, 01, 04, 07; frames "
-          "0-9 each; no voxel labels, so no occupancy scores). " + SEGMENTER_NOTE),
+    ablation_scenes=len(REAL_SEQUENCES),
+    note=("The seven real SemanticKITTI sequences of the shared sample (00, 01, 03, 04, 06, 07, "
+          "09; frames 0-9 each; no voxel labels, so no occupancy scores). " + SEGMENTER_NOTE),
     targets="real",
 )
 
@@ -171,8 +174,11 @@ ABLATIONS: tuple[AblationVariant, ...] = (
 # What "the method works" means on scenes with exact ground truth (issue 9), on suite means.
 TARGETS = SyntheticTargets(augrc_ratio_max=0.8, miou_gain_min=6.0, trail_fraction_max=0.05)
 
-# What "SplatLabel wins on real data" means (issue 18), on means over the sequences.
-REAL_TARGETS = RealTargets(augrc_ratio_max=0.85, miou_gain_min=3.0)
+# What "SplatLabel wins on real data" means, on means over the sequences: clearly better than
+# voting everywhere and inside the cameras, and better than itself without Gaussians.
+REAL_TARGETS = RealTargets(augrc_ratio_max=0.85, miou_gain_min=3.0, camera_augrc_ratio_max=0.9,
+                           camera_miou_gain_min=3.0, hybrid_augrc_margin=1.0,
+                           hybrid_camera_miou_margin=1.0)
 
 # An ablation degrades a metric when its change for the worse exceeds 2 seed stds of the full run
 # (a paired change is the difference of two trainings, std ~1.4 seed stds: seed noise alone passes

@@ -167,6 +167,29 @@ def test_baselines_on_synthetic_scene(synthetic_urban, tmp_path):
                       str(tmp_path / "voting"), "--frames", "0:10"]) == 0
 
 
+def test_views_completion_keeps_the_vote_where_a_view_saw_and_completes_the_rest(
+        synthetic_urban, tmp_path):
+    frames = "0:6"  # one chunk: the views vote over the same frames as the voting baseline
+    for method in ("voting", "views+completion"):
+        assert baselines_main([method, "--sequence", str(synthetic_urban), "--out",
+                               str(tmp_path / method), "--frames", frames,
+                               "--semantics", "oracle"]) == 0
+    seen_somewhere = completed_somewhere = False
+    for frame in ("000000", "000005"):
+        n = len(np.fromfile(synthetic_urban / "velodyne" / f"{frame}.bin", dtype=np.float32)) // 4
+        vote = read_point_predictions(tmp_path / "voting", frame, n)
+        hybrid = read_point_predictions(tmp_path / "views+completion", frame, n)
+        seen = vote.index >= 0
+        np.testing.assert_array_equal(hybrid.raw[seen], vote.raw[seen])
+        np.testing.assert_allclose(hybrid.confidence[seen], vote.confidence[seen], rtol=1e-6)
+        assert (hybrid.index >= 0).all()  # the completion labels every point no view saw
+        seen_somewhere |= bool(seen.any())
+        completed_somewhere |= bool((~seen).any())
+    assert seen_somewhere and completed_somewhere
+    assert eval_main(["points", "--gt", str(synthetic_urban), "--pred",
+                      str(tmp_path / "views+completion"), "--frames", frames]) == 0
+
+
 @pytest.mark.slow
 def test_done_when_60_frame_synthetic_report(tmp_path):
     """The issue's end-to-end check: both baselines and the report on a 60-frame synthetic scene."""

@@ -191,16 +191,23 @@ def test_real_data_targets():
     seeds = [run(f"splatlabel seed {k}", "seed", miou=14.0 + d, augrc=33.0 + d)
              for k, d in ((1, 0.5), (2, -0.5))]  # std over the 3 seeds: 0.5
     scene = quality.SceneResult(KITTI_REAL.scenes[0], Path("."), 0.0, runs=[
-        run("projection", own=17.0), run("voting", miou=10.0, augrc=40.0),
+        run("projection", own=17.0), run("voting", miou=10.0, augrc=40.0, camera=15.0),
+        run("views+completion", miou=13.0, augrc=34.5, camera=18.5),
         run("splatlabel", miou=14.0, augrc=33.0, camera=19.0), *seeds,
         run("splatlabel hard labels", "ablation", miou=13.0, augrc=34.0, miou_653=20.0)])
     variance = quality.seed_variance([scene])
     checks = quality.real_target_checks([scene], quality.ablation_results([scene], variance),
                                         variance)
-    verdict = {c["target"].split()[0]: c["met"] for c in checks}
-    assert verdict["AUGRC(all)"] is True  # 33 <= 0.85 x 40
-    assert verdict["mIoU-19(all)"] is True  # 14 >= 10 + 3
-    assert verdict["mIoU-19(camera)"] is True  # 19 >= the 2D input's own 17
-    assert verdict["soft"] is True  # AUGRC: hard is 1.0 worse, beyond the seed std 0.5
+    def verdict(start: str) -> bool | None:
+        return next(c["met"] for c in checks if c["target"].startswith(start))
+
+    assert verdict("AUGRC(all) ≤ 0.85") is True  # 33 <= 0.85 x 40
+    assert verdict("mIoU-19(all)") is True  # 14 >= 10 + 3
+    assert verdict("mIoU-19(camera) ≥ 2D") is True  # 19 >= the 2D input's own 17
+    assert verdict("mIoU-19(camera) ≥ voting") is True  # 19 >= 15 + 3
+    assert verdict("AUGRC(all) ≤ views+completion") is True  # 33 <= 34.5 − 1
+    assert verdict("mIoU-19(camera) ≥ views+completion") is False  # 19 < 18.5 + 1
+    assert verdict("no sequence") is True
+    assert verdict("soft") is True  # AUGRC: hard is 1.0 worse, beyond the seed std 0.5
     table = quality.mean_table([scene])
     assert "| 2D input | – | – | 17.00 |" in table

@@ -14,7 +14,9 @@ from splatlabel.eval.verdicts import (
 
 RULE = DegradeRule(seed_k=2.0, floor=0.1)
 SYNTHETIC = SyntheticTargets(augrc_ratio_max=0.8, miou_gain_min=6.0, trail_fraction_max=0.05)
-REAL = RealTargets(augrc_ratio_max=0.85, miou_gain_min=3.0)
+REAL = RealTargets(augrc_ratio_max=0.85, miou_gain_min=3.0, camera_augrc_ratio_max=0.9,
+                   camera_miou_gain_min=3.0, hybrid_augrc_margin=1.0,
+                   hybrid_camera_miou_margin=1.0)
 EPS = 1e-6  # just above / below a threshold
 
 
@@ -128,20 +130,39 @@ def test_targets_are_means_over_the_scenes_where_both_were_measured():
 
 def real_scene(sl: dict, **voting) -> dict:
     return {"projection": {"mIoU-19 own_view": 20.0},
-            "voting": {"AUGRC all": 40.0, "mIoU-19": 10.0, **voting}, "splatlabel": sl}
+            "voting": {"AUGRC all": 40.0, "mIoU-19": 10.0, "AUGRC camera": 30.0,
+                       "mIoU-19 camera": 17.0, **voting},
+            "views+completion": {"AUGRC all": 35.0, "mIoU-19 camera": 19.0},
+            "splatlabel": sl}
 
 
-def test_real_targets_compare_the_camera_domain_with_the_2d_input():
-    sl = {"AUGRC all": 34.0, "mIoU-19": 13.0, "mIoU-19 camera": 20.0}
+def test_real_targets_at_their_thresholds():
+    sl = {"AUGRC all": 34.0, "mIoU-19": 13.0, "mIoU-19 camera": 20.0, "AUGRC camera": 27.0}
     checks = verdicts.real_target_checks({"k": real_scene(sl)}, [], {}, REAL)
-    assert check(checks, "AUGRC(all)").met is True  # 34 = 0.85 x 40
+    assert check(checks, "AUGRC(all) ≤ 0.85").met is True  # 34 = 0.85 x 40
     assert check(checks, "mIoU-19(all)").met is True  # 13 = 10 + 3
-    camera = check(checks, "mIoU-19(camera)")
+    assert check(checks, "AUGRC(camera)").met is True  # 27 = 0.9 x 30
+    assert check(checks, "mIoU-19(camera) ≥ voting").met is True  # 20 = 17 + 3
+    assert check(checks, "AUGRC(all) ≤ views").met is True  # 34 = 35 − 1
+    assert check(checks, "mIoU-19(camera) ≥ views").met is True  # 20 = 19 + 1
+    camera = check(checks, "mIoU-19(camera) ≥ 2D")
     assert camera.met is True and camera.voting == 20.0  # the 2D input's own_view figure
+    assert check(checks, "no sequence").met is True
     assert check(checks, "soft").met is None  # no hard-label ablation: not measured
-    worse = {"AUGRC all": 34.0 + 1e-3, "mIoU-19": 13.0 - EPS, "mIoU-19 camera": 20.0 - EPS}
+    worse = {"AUGRC all": 34.0 + 1e-3, "mIoU-19": 13.0 - EPS, "mIoU-19 camera": 20.0 - EPS,
+             "AUGRC camera": 27.0 + 1e-3}
     checks = verdicts.real_target_checks({"k": real_scene(worse)}, [], {}, REAL)
-    assert [c.met for c in checks[:3]] == [False, False, False]
+    assert all(c.met is False for c in checks if not c.target.startswith(("soft", "no seq")))
+
+
+def test_no_sequence_may_be_worse_than_voting_on_either_metric():
+    good = {"AUGRC all": 30.0, "mIoU-19": 20.0}
+    scenes = {"a": real_scene(good), "b": real_scene({**good, "mIoU-19": 10.0 - EPS}),
+              "c": real_scene({**good, "AUGRC all": 40.0 + EPS})}
+    verdict = verdicts.no_scene_worse_check(scenes)
+    assert verdict.met is False and verdict.figure == "1/3 not worse; worse: b, c"
+    assert verdicts.no_scene_worse_check({"a": scenes["a"]}).met is True
+    assert verdicts.no_scene_worse_check({"a": {"voting": {}}}).met is None
 
 
 def soft_check(augrc_gain: float, std: float | None) -> verdicts.TargetCheck:

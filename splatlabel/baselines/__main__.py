@@ -1,4 +1,5 @@
-"""``python -m splatlabel.baselines projection|voting --sequence SEQ --out DIR --semantics S ...``
+"""``python -m splatlabel.baselines projection|voting|views+completion --sequence SEQ --out DIR
+--semantics S ...``
 
 Writes ``DIR/predictions`` and ``DIR/confidence`` (and, for ``voting``, the aggregated-LiDAR
 occupancy ``DIR/voxels``) so that ``python -m splatlabel.eval points --pred DIR`` scores it, and
@@ -24,11 +25,15 @@ from splatlabel.eval.predictions import write_semantics_note
 from splatlabel.semantics.noise import NOISE_PRESETS
 from splatlabel.semantics.oracle import DEFAULT_NOISE, DEFAULT_SEED
 
+METHODS = ("projection", "voting", "views+completion")
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m splatlabel.baselines", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("method", choices=("projection", "voting"))
+    parser.add_argument("method", choices=METHODS, help="projection: each point's own frame; "
+                        "voting: multi-frame vote; views+completion: the vote where a camera "
+                        "saw the point, the geometric completion elsewhere (no Gaussians)")
     parser.add_argument("--sequence", required=True, type=Path, help="sequence directory")
     parser.add_argument("--out", required=True, type=Path, help="prediction directory to write")
     parser.add_argument("--semantics", required=True, help="2D semantic source: segmenter, "
@@ -71,6 +76,15 @@ def source_options(name: str, items: list[str], args: argparse.Namespace | None 
     return options
 
 
+def run_hybrid(seq, source, args: argparse.Namespace, frames: list[int]):
+    """The views+completion baseline with the command line's voting settings."""
+    from splatlabel.baselines.views_completion import ViewsCompletionConfig, run_views_completion
+
+    cfg = ViewsCompletionConfig()
+    voting = replace(cfg.voting, label_width=args.label_width, view_stride=args.view_stride)
+    return run_views_completion(seq, source, args.out, frames, replace(cfg, voting=voting))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -86,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.method == "projection":
             cfg = replace(ProjectionConfig(), label_width=args.label_width)
             summary = run_projection(seq, source, args.out, frames, cfg)
+        elif args.method == "views+completion":
+            summary = run_hybrid(seq, source, args, frames)
         else:
             cfg = replace(VotingConfig(), label_width=args.label_width,
                           view_stride=args.view_stride)

@@ -33,6 +33,7 @@ Variance = dict[str, dict[str, Spread]]  # scene -> metric -> spread
 SPLATLABEL = "splatlabel"  # run name of the full SplatLabel run (the suite's first seed)
 VOTING = "voting"  # run name of the voting baseline
 PROJECTION = "projection"  # run name of the single-frame projection baseline
+HYBRID = "views+completion"  # run name of the no-Gaussians baseline: views, then completion
 INPUT_ROW = "2D input"  # the 2D source's own labels: the projection run in the own_view domain
 HARD_LABELS = "hard labels"  # ablation variant trained on one-hot 2D labels
 # metrics an ablation is judged on, and whether higher is better
@@ -55,14 +56,19 @@ class SyntheticTargets:
 
 @dataclass(frozen=True)
 class RealTargets:
-    """What "SplatLabel wins on real data" means (issue 18), with one 2D source for all.
+    """What "SplatLabel wins on real data" means, with one 2D source for all.
 
-    Besides the two thresholds: camera-domain mIoU-19 >= the 2D input's own, and soft labels
-    beat hard ones beyond the seed spread (see the module's rules).
+    Besides the thresholds: camera-domain mIoU-19 >= the 2D input's own, no sequence worse than
+    voting (AUGRC(all) and mIoU-19(all)), and soft labels beat hard ones beyond the seed spread
+    (see the module's rules).
     """
 
     augrc_ratio_max: float  # SplatLabel AUGRC(all) <= this x voting's
     miou_gain_min: float  # SplatLabel mIoU-19(all) >= voting's + this many points
+    camera_augrc_ratio_max: float  # SplatLabel AUGRC(camera) <= this x voting's
+    camera_miou_gain_min: float  # SplatLabel mIoU-19(camera) >= voting's + this many points
+    hybrid_augrc_margin: float  # SplatLabel AUGRC(all) <= views+completion's − this many points
+    hybrid_camera_miou_margin: float  # SplatLabel mIoU-19(camera) >= views+completion's + this
 
 
 @dataclass(frozen=True)
@@ -232,7 +238,7 @@ def ablation_check(verdicts: Sequence[dict], rows: Sequence[dict]) -> TargetChec
 
 def ratio_check(target: str, scenes: Mapping[str, SceneRuns], metric: str,
                 ratio_max: float) -> TargetCheck:
-    """SplatLabel's mean `metric` <= `ratio_max` x voting's."""
+    """SplatLabel's mean `metric` <= `ratio_max` x voting's (lower is better)."""
     sl, vote = paired_means(scenes, metric)
     if sl is None or vote is None:
         return TargetCheck(target, None, None, None, None)
@@ -249,6 +255,35 @@ def gain_check(target: str, scenes: Mapping[str, SceneRuns], metric: str, gain_m
     gain = sl - ref
     return TargetCheck(target, sl, ref, f"Δ {gain:+.2f}",
                        gain > gain_min if strict else gain >= gain_min)
+
+
+def margin_check(target: str, scenes: Mapping[str, SceneRuns], metric: str, margin: float,
+                 reference: str) -> TargetCheck:
+    """SplatLabel's mean `metric` <= the reference's − `margin` (lower is better)."""
+    sl, ref = paired_means(scenes, metric, SPLATLABEL, reference)
+    if sl is None or ref is None:
+        return TargetCheck(target, None, None, None, None)
+    return TargetCheck(target, sl, ref, f"Δ {sl - ref:+.2f}", sl <= ref - margin)
+
+
+def no_scene_worse_check(scenes: Mapping[str, SceneRuns]) -> TargetCheck:
+    """On every scene where both ran: SplatLabel's AUGRC(all) <= voting's and mIoU-19(all) >=
+    voting's; the figure names the scenes that are worse."""
+    worse, judged = [], 0
+    for name, runs in scenes.items():
+        sl, vote = runs.get(SPLATLABEL), runs.get(VOTING)
+        if sl is None or vote is None or None in (sl.get("AUGRC all"), vote.get("AUGRC all"),
+                                                  sl.get("mIoU-19"), vote.get("mIoU-19")):
+            continue
+        judged += 1
+        if sl["AUGRC all"] > vote["AUGRC all"] or sl["mIoU-19"] < vote["mIoU-19"]:
+            worse.append(name)
+    if not judged:
+        return TargetCheck("no sequence worse than voting", None, None, None, None)
+    figure = f"{judged - len(worse)}/{judged} not worse" + (f"; worse: {', '.join(worse)}"
+                                                            if worse else "")
+    return TargetCheck("no sequence worse than voting (AUGRC(all) and mIoU-19(all))", None,
+                       None, figure, not worse)
 
 
 def synthetic_target_checks(scenes: Mapping[str, SceneRuns], verdicts: Sequence[dict],
@@ -293,11 +328,20 @@ def soft_check(rows: Sequence[dict], variance: Variance) -> TargetCheck:
 
 def real_target_checks(scenes: Mapping[str, SceneRuns], rows: Sequence[dict],
                        variance: Variance, t: RealTargets) -> list[TargetCheck]:
-    """Issue 18's targets on the means over the real sequences (one 2D source for all)."""
+    """The real-data targets on the means over the real sequences (one 2D source for all)."""
     return [ratio_check(f"AUGRC(all) ≤ {t.augrc_ratio_max} × voting", scenes, "AUGRC all",
                         t.augrc_ratio_max),
             gain_check(f"mIoU-19(all) ≥ voting + {t.miou_gain_min:g}", scenes, "mIoU-19",
                        t.miou_gain_min),
+            no_scene_worse_check(scenes),
+            ratio_check(f"AUGRC(camera) ≤ {t.camera_augrc_ratio_max} × voting", scenes,
+                        "AUGRC camera", t.camera_augrc_ratio_max),
+            gain_check(f"mIoU-19(camera) ≥ voting + {t.camera_miou_gain_min:g}", scenes,
+                       "mIoU-19 camera", t.camera_miou_gain_min),
+            margin_check(f"AUGRC(all) ≤ {HYBRID} − {t.hybrid_augrc_margin:g}", scenes,
+                         "AUGRC all", t.hybrid_augrc_margin, HYBRID),
+            gain_check(f"mIoU-19(camera) ≥ {HYBRID} + {t.hybrid_camera_miou_margin:g}", scenes,
+                       "mIoU-19 camera", t.hybrid_camera_miou_margin, HYBRID),
             gain_check(f"mIoU-19(camera) ≥ {INPUT_ROW} mIoU-19", scenes, "mIoU-19 camera", 0.0,
                        PROJECTION, "mIoU-19 own_view"),
             soft_check(rows, variance)]

@@ -28,11 +28,11 @@ from splatlabel.baselines.voting import (
 DEFAULT_VOTING = VotingConfig()
 
 
-def view_labels(seq: Any, source: Any, window: Sequence[int], frames: Sequence[int],
-                cfg: VotingConfig = DEFAULT_VOTING, cams: Sequence[int] | None = None
-                ) -> dict[int, np.ndarray]:
-    """Frame position -> int64 [N_i] class index of each point of that frame's scan voted by the
-    camera views of `window` (frame positions whose images vote), -1 where none saw it.
+def view_votes(seq: Any, source: Any, window: Sequence[int], frames: Sequence[int],
+               cfg: VotingConfig = DEFAULT_VOTING, cams: Sequence[int] | None = None
+               ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Frame position -> (int64 [N_i] class index, float32 [N_i] posterior maximum) of each point
+    of that frame's scan voted by the camera views of `window`; -1 and NaN where none saw it.
 
     seq: a ``splatlabel.data.Sequence``; source: a ``SemanticSource`` (the soft labels); frames:
     the frames to return, a subset of `window` (their scans are voxelised with the window's);
@@ -46,5 +46,15 @@ def view_labels(seq: Any, source: Any, window: Sequence[int], frames: Sequence[i
                          f"{window[0]}..{window[-1]}")
     vmap = build_voxel_map(seq, window, source.num_classes, cfg)
     collect_votes(seq, source, vmap, window, cfg, cams)
-    voxel_class, _ = voxel_posterior(vmap, cfg)
-    return {i: voxel_class[vmap.point_voxel[i]] for i in frames}
+    voxel_class, voxel_conf = voxel_posterior(vmap, cfg)
+    return {i: (voxel_class[vmap.point_voxel[i]], voxel_conf[vmap.point_voxel[i]])
+            for i in frames}
+
+
+def view_labels(seq: Any, source: Any, window: Sequence[int], frames: Sequence[int],
+                cfg: VotingConfig = DEFAULT_VOTING, cams: Sequence[int] | None = None
+                ) -> dict[int, np.ndarray]:
+    """Frame position -> int64 [N_i] class index of each point of that frame's scan voted by the
+    camera views of `window`, -1 where none saw it (the labels of :func:`view_votes`)."""
+    return {i: label for i, (label, _) in view_votes(seq, source, window, frames, cfg,
+                                                      cams).items()}

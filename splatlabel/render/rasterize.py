@@ -1,4 +1,4 @@
-"""`rasterize`: one entry point for the torch and gsplat backends."""
+"""`rasterize`: one entry point for the native CPU, pure-torch and gsplat backends."""
 
 from __future__ import annotations
 
@@ -8,12 +8,13 @@ import torch
 from torch import Tensor
 
 from splatlabel.errors import ConfigError
+from splatlabel.render import native
 from splatlabel.render.autograd import composite_autograd, composite_custom
 from splatlabel.render.projection import Projection, project_gaussians
 from splatlabel.render.rules import DEFAULT_TILES, GSPLAT_RULES, RenderRules, TileConfig
 from splatlabel.render.tiles import TileLayout, depth_order
 
-BACKENDS = ("auto", "torch", "torch-autograd", "gsplat")
+BACKENDS = ("auto", "native", "torch", "torch-autograd", "gsplat")
 
 
 @dataclass
@@ -94,26 +95,41 @@ def rasterize(
     Differentiable w.r.t. means, quats, scales, opacities and features. Pixel (row i, column j)
     has its centre at (j + 0.5, i + 0.5) in K's image coordinates (gsplat's convention; see
     camera.opencv_to_pixel_corner_K). Gaussians with camera z outside [near, far] are culled.
-    backend: "auto" (gsplat when the tensors are on CUDA and gsplat is installed, else torch),
-    "torch" (tile compositor, recomputing backward), "torch-autograd" (same, plain autograd:
-    more memory), "gsplat".
+    backend: "auto" (gsplat when the tensors are on CUDA and gsplat is installed; on CPU pure
+    torch, or the native extension where $SPLATLABEL_NATIVE_RENDER asks for it, see
+    render/native.py), "native" (the C++ CPU extension, an error if it cannot be built), "torch" (tile
+    compositor, recomputing backward), "torch-autograd" (same, plain autograd: more memory),
+    "gsplat".
     """
     if backend not in BACKENDS:
         raise ConfigError(f"rasterize: unknown backend {backend!r}, expected one of {BACKENDS}")
     _check_inputs(means, quats, scales, opacities, features, viewmat, K)
     _check_size(width, height)
     viewmat, K = viewmat.to(means), K.to(means)  # camera matrices follow the Gaussians' dtype
-    if backend == "auto":
-        from splatlabel.render.gsplat_backend import gsplat_usable
-
-        backend = "gsplat" if gsplat_usable(means.device) else "torch"
+    backend, module = _resolve_backend(backend, means.device)
     if backend == "gsplat":
         from splatlabel.render.gsplat_backend import rasterize_gsplat
 
         return rasterize_gsplat(means, quats, scales, opacities, features, viewmat, K, width,
                                 height, near=near, far=far, rules=rules)
-    return _rasterize_torch(means, quats, scales, opacities, features, viewmat, K, width, height,
-                            near, far, rules, tiles, custom=backend == "torch")
+    return _rasterize_tiles(means, quats, scales, opacities, features, viewmat, K, width, height,
+                            near, far, rules, tiles, backend, module)
+
+
+def _resolve_backend(backend: str, device: torch.device):
+    """(backend, extension module for "native" else None) with "auto" decided."""
+    if backend == "auto":
+        from splatlabel.render.gsplat_backend import gsplat_usable
+
+        if gsplat_usable(device):
+            return "gsplat", None
+        module = native.auto_native() if device.type == "cpu" else None
+        return ("native", module) if module is not None else ("torch", None)
+    if backend == "native":
+        if device.type != "cpu":
+            raise ConfigError(f"rasterize: backend 'native' renders CPU tensors, got {device}")
+        return backend, native.native_module(required=True)
+    return backend, None
 
 
 def _project_precise(means, quats, scales, opacities, viewmat, K, width, height, near, far,
@@ -133,8 +149,8 @@ def _project_precise(means, quats, scales, opacities, viewmat, K, width, height,
                       proj.depths.to(dtype), proj.radii, proj.visible)
 
 
-def _rasterize_torch(means, quats, scales, opacities, features, viewmat, K, width, height,
-                     near, far, rules, tiles, custom: bool) -> RenderOutput:
+def _rasterize_tiles(means, quats, scales, opacities, features, viewmat, K, width, height,
+                     near, far, rules, tiles, backend: str, module) -> RenderOutput:
     proj = _project_precise(means, quats, scales, opacities, viewmat, K, width, height, near, far,
                             rules)
     layout = TileLayout.for_image(width, height, tiles.tile_size)
@@ -142,10 +158,14 @@ def _rasterize_torch(means, quats, scales, opacities, features, viewmat, K, widt
                         proj.depths.detach(), proj.visible, layout, rules, tiles)
     # depth rides along as one more channel, as in gsplat's "RGB+ED"
     colors = torch.cat([features, proj.depths[:, None]], dim=1)
-    composite = composite_custom if custom else composite_autograd
-    tile_colors, tile_alpha = composite(proj.means2d, proj.conics, opacities, colors, order, rules,
-                                        tiles)
-    image = tiles_to_image(tile_colors, layout)
-    alpha = tiles_to_image(tile_alpha, layout)
+    if backend == "native":
+        image, alpha = native.composite_native(proj.means2d, proj.conics, opacities, colors, order,
+                                               rules, tiles.tile_size, width, height, module)
+    else:
+        composite = composite_custom if backend == "torch" else composite_autograd
+        tile_colors, tile_alpha = composite(proj.means2d, proj.conics, opacities, colors, order,
+                                            rules, tiles)
+        image = tiles_to_image(tile_colors, layout)
+        alpha = tiles_to_image(tile_alpha, layout)
     depth = image[..., -1] / alpha.clamp_min(rules.depth_alpha_floor)
     return RenderOutput(image[..., :-1], alpha, depth, proj.means2d, proj.radii, proj.visible)

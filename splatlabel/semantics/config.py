@@ -19,7 +19,7 @@ class SemanticsConfig:
     segmenter_model: str | None = None  # .tflite segmentation model (source "segmenter")
     segmenter_classes: str | None = None  # its class map file; None = the shipped Cityscapes map
     sam3_checkpoint: str | None = None  # local directory with SAM 3 weights (source "sam3")
-    oracle_noise: str = DEFAULT_NOISE  # noise preset of the oracle source: clean | realistic | hard
+    oracle_noise: str = DEFAULT_NOISE  # noise preset of the oracle source (NOISE_PRESETS key)
     parquet_store: str | None = None  # precomputed logits store URI (source "parquet")
     seed: int = DEFAULT_SEED  # seed of the source's noise model
 

@@ -17,6 +17,14 @@ Ground truth per pixel comes from
 The class map is resized to the requested size with nearest-neighbour sampling, then corrupted.
 Pixels with no ground truth get a uniform distribution before blur and noise.
 Randomness is seeded by (seed, CRC32 of the frame id, camera): the same call gives the same result.
+
+A noise model with surface noise (:class:`splatlabel.semantics.noise.SurfaceNoise`) also needs
+where each pixel's surface lies (:func:`pixel_geometry`): the frame's LiDAR points (all of them,
+labelled or not) are projected into the camera, the nearest per pixel kept, every other pixel takes
+its nearest such pixel's point, and the points go to the world frame through the frame's pose. The
+same on synthetic and real sequences; it needs only the KITTI layout (scans, poses, calibration).
+Above the LiDAR's field of view the position is that of the highest point below it: a stable
+stand-in, which is all the noise needs (the same surface keeps the same decision over frames).
 """
 
 from __future__ import annotations
@@ -42,6 +50,8 @@ from splatlabel.semantics.noise import (
     MAX_CLASSES_UINT8,
     NOISE_PRESETS,
     OracleNoise,
+    PixelGeometry,
+    check_surface,
     corrupt_labels,
 )
 
@@ -63,9 +73,50 @@ class OracleConfig:
     densify: DensifyConfig = field(default_factory=DensifyConfig)  # LiDAR label densification
 
 
+def frame_key(frame_id: str) -> int:
+    """A frame's seed component: CRC32 of its id."""
+    return zlib.crc32(str(frame_id).encode())
+
+
 def frame_rng(seed: int, frame_id: str, cam: int) -> np.random.Generator:
     """The generator for one (seed, frame, camera); independent of call order."""
-    return np.random.default_rng([int(seed), zlib.crc32(str(frame_id).encode()), int(cam)])
+    return np.random.default_rng([int(seed), frame_key(frame_id), int(cam)])
+
+
+def nearest_point_image(points: np.ndarray, keep: np.ndarray, camera: Any,
+                        min_depth_m: float) -> np.ndarray:
+    """int64 [H, W]: the index of the nearest kept point projected into each pixel, -1 = none.
+
+    points: float [N, >=3] LiDAR coordinates; keep: bool [N]; camera: has K [3, 3],
+    T_cam_lidar [4, 4], width, height.
+    """
+    width, height = int(camera.width), int(camera.height)
+    xyz = np.asarray(points, dtype=np.float64)[:, :3]
+    cam_xyz = xyz @ np.asarray(camera.T_cam_lidar)[:3, :3].T + np.asarray(camera.T_cam_lidar)[:3, 3]
+    depth = cam_xyz[:, 2]
+    front = np.flatnonzero((depth > min_depth_m) & keep)
+    pix = cam_xyz[front] @ np.asarray(camera.K).T
+    u = np.rint(pix[:, 0] / pix[:, 2]).astype(np.int64)
+    v = np.rint(pix[:, 1] / pix[:, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    flat = v[inside] * width + u[inside]
+    which, z = front[inside], depth[front][inside]
+    # Nearest point per pixel: sort by (pixel, depth), keep the first of each pixel.
+    order = np.lexsort((z, flat))
+    first = np.unique(flat[order], return_index=True)[1]
+    nearest = np.full(height * width, -1, dtype=np.int64)
+    nearest[flat[order][first]] = which[order][first]
+    return nearest.reshape(height, width)
+
+
+def fill_nearest(image: np.ndarray, max_px: float = np.inf) -> np.ndarray:
+    """image int64 [H, W] (-1 = empty) with each empty pixel within ``max_px`` of a filled one
+    taking the nearest filled pixel's value."""
+    empty = image < 0
+    if empty.all() or not empty.any():
+        return image
+    dist, (iy, ix) = ndimage.distance_transform_edt(empty, return_indices=True)
+    return np.where(dist <= max_px, image[iy, ix], -1)
 
 
 def lidar_label_image(points: np.ndarray, index: np.ndarray, camera: Any,
@@ -75,28 +126,43 @@ def lidar_label_image(points: np.ndarray, index: np.ndarray, camera: Any,
     points: float [N, >=3] LiDAR coordinates; index: int [N] class indices (-1 = unlabelled);
     camera: has K [3, 3], T_cam_lidar [4, 4], width, height.
     """
-    width, height = int(camera.width), int(camera.height)
-    xyz = np.asarray(points, dtype=np.float64)[:, :3]
-    cam_xyz = xyz @ np.asarray(camera.T_cam_lidar)[:3, :3].T + np.asarray(camera.T_cam_lidar)[:3, 3]
-    depth = cam_xyz[:, 2]
-    front = (depth > densify.min_depth_m) & (np.asarray(index) >= 0)
-    pix = cam_xyz[front] @ np.asarray(camera.K).T
-    u = np.rint(pix[:, 0] / pix[:, 2]).astype(np.int64)
-    v = np.rint(pix[:, 1] / pix[:, 2]).astype(np.int64)
-    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    flat = v[inside] * width + u[inside]
-    cls, z = np.asarray(index)[front][inside], depth[front][inside]
-    # Nearest point per pixel: sort by (pixel, depth), keep the first of each pixel.
-    order = np.lexsort((z, flat))
-    first = np.unique(flat[order], return_index=True)[1]
-    sparse = np.full(height * width, -1, dtype=np.int64)
-    sparse[flat[order][first]] = cls[order][first]
-    sparse = sparse.reshape(height, width)
-    empty = sparse < 0
-    if empty.all():
-        return sparse
-    dist, (iy, ix) = ndimage.distance_transform_edt(empty, return_indices=True)
-    return np.where(dist <= densify.max_fill_px, sparse[iy, ix], -1)
+    index = np.asarray(index)
+    nearest = nearest_point_image(points, index >= 0, camera, densify.min_depth_m)
+    sparse = np.where(nearest >= 0, index[np.maximum(nearest, 0)], -1).astype(np.int64)
+    return fill_nearest(sparse, densify.max_fill_px)
+
+
+def pixel_geometry(seq: Any, i: int, cam: int, size: tuple[int, int], densify: DensifyConfig,
+                   seed: int) -> PixelGeometry:
+    """Each output pixel's surface (size = (w, h)): the frame's nearest LiDAR point projected
+    there, or, where none is, the nearest such pixel's point (the surface noise only needs a
+    stable position per surface, not an exact one), with its world position and range."""
+    frame_id = _frame_id(seq, i)
+    try:
+        points = np.asarray(seq.scan(i), dtype=np.float64)[:, :3]
+        pose, camera = np.asarray(seq.pose(i)), seq.camera(cam)
+    except AttributeError as exc:
+        raise ConfigError(f"{getattr(seq, 'path', seq)}: this oracle noise needs the sequence's "
+                          f"LiDAR scans, poses and cameras ({exc})") from exc
+    nearest = nearest_point_image(points, np.ones(len(points), bool), camera, densify.min_depth_m)
+    nearest = fill_nearest(resize_nearest(nearest, size))
+    if (nearest < 0).any():
+        raise DataError(seq.path, f"frame {frame_id}: no LiDAR point in the view of camera {cam}"
+                        ": the surface noise places pixels by them")
+    used, pixel_point = np.unique(nearest, return_inverse=True)
+    world = points[used] @ pose[:3, :3].T + pose[:3, 3]
+    return PixelGeometry(point=pixel_point.reshape(nearest.shape), world=world,
+                         range_m=np.linalg.norm(points[used], axis=1).astype(np.float32),
+                         seed=int(seed), frame_key=frame_key(frame_id))
+
+
+def resize_nearest(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """int64 [H, W] (values below 2^31) resized to size (w, h) by nearest-neighbour sampling, at
+    the pixels resize_index samples."""
+    if (image.shape[1], image.shape[0]) == size:
+        return image
+    small = cv2.resize(image.astype(np.int32), size, interpolation=cv2.INTER_NEAREST)
+    return small.astype(np.int64)
 
 
 def resize_index(index: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -144,6 +210,7 @@ class OracleSource(SemanticSource):
         self.config = config
         self.classes = classes
         self._from19 = _class_map(classes)
+        check_surface(config.noise.surface, classes, config.noise.name)
 
     def predict_frame(self, seq: Any, i: int, cam: int,
                       size: tuple[int, int] | None = None) -> np.ndarray:
@@ -152,8 +219,11 @@ class OracleSource(SemanticSource):
         gt = ground_truth_index(seq, i, cam, self.config.densify)
         out_size = check_size(size, (gt.shape[1], gt.shape[0]))
         gt = self.map_classes(resize_index(gt, out_size))
+        geometry = None
+        if self.config.noise.surface.enabled:
+            geometry = pixel_geometry(seq, i, cam, out_size, self.config.densify, self.config.seed)
         logits = corrupt_labels(gt, self.classes, self.config.noise,
-                                frame_rng(self.config.seed, frame_id, cam))
+                                frame_rng(self.config.seed, frame_id, cam), geometry)
         return softmax_channels(logits)
 
     def map_classes(self, index19: np.ndarray) -> np.ndarray:
@@ -164,7 +234,12 @@ class OracleSource(SemanticSource):
         return out
 
     def settings(self) -> dict[str, Any]:
-        return asdict(self.config)
+        """The config as JSON; surface noise only when enabled, so that the digest of a preset
+        without it (and every cache or store keyed by it) is what it was before surface noise."""
+        settings = asdict(self.config)
+        if not self.config.noise.surface.enabled:
+            del settings["noise"]["surface"]
+        return settings
 
 
 def _class_map(classes: tuple[str, ...]) -> np.ndarray:
@@ -196,7 +271,7 @@ DEFAULT_SEED = 0  # base seed of the noise when none is named
 def make_oracle(noise: str | OracleNoise = DEFAULT_NOISE, seed: int = DEFAULT_SEED,
                 classes: tuple[str, ...] | None = None,
                 densify: DensifyConfig | None = None, **unused: Any) -> OracleSource:
-    """``get_source("oracle", noise="clean"|"realistic"|"hard"|OracleNoise, seed=0, ...)``."""
+    """``get_source("oracle", noise=NAME (a NOISE_PRESETS key) | OracleNoise, seed=0, ...)``."""
     if unused:
         raise ConfigError(f"unknown options for the oracle source: {', '.join(sorted(unused))}")
     config = OracleConfig(noise=resolve_noise(noise), seed=int(seed))

@@ -86,15 +86,39 @@ def test_completion_takes_only_unseen_points_at_its_scaled_probability():
     assert 0.49 < confidence[1] < 0.5 and confidence[3] == pytest.approx(0.1)
 
 
-def test_label_points_uses_the_completion_where_no_view_looked():
+def one_gaussian(cls: int, motion: float) -> GaussianFrameState:
+    """One opaque Gaussian at the origin, sure of class `cls`, with motion mask `motion`."""
     k = 19
     probs = np.full((1, k), 0.01, np.float32)
-    probs[0, GROUND] = 1 - 0.01 * (k - 1)
-    state = GaussianFrameState(t=0.0, means=np.zeros((1, 3), np.float32),
-                               quats=np.tile(np.float32([1, 0, 0, 0]), (1, 1)),
-                               scales=np.full((1, 3), 0.1, np.float32),
-                               opacities=np.ones(1, np.float32), existence=np.ones(1, np.float32),
-                               sem_probs=probs, motion_mask=np.zeros(1, np.float32))
+    probs[0, cls] = 1 - 0.01 * (k - 1)
+    return GaussianFrameState(t=0.0, means=np.zeros((1, 3), np.float32),
+                              quats=np.tile(np.float32([1, 0, 0, 0]), (1, 1)),
+                              scales=np.full((1, 3), 0.1, np.float32),
+                              opacities=np.ones(1, np.float32), existence=np.ones(1, np.float32),
+                              sem_probs=probs, motion_mask=np.full(1, motion, np.float32))
+
+
+def test_what_the_gaussians_move_keeps_their_class_instead_of_the_completion():
+    car = 0
+    points = np.array([[0.1, 0, 0], [0.2, 0, 0]], np.float32)
+    completion = Completion(np.array([WALL, WALL], np.int16), np.array([0.8, 0.8], np.float32))
+    on = replace(DEFAULT, completion=replace(DEFAULT.completion, enabled=True,
+                                             moving_share_max=0.5))
+    unseen = np.array([-1, -1])
+    moving, _, _ = label_points(one_gaussian(car, 1.0), points, np.eye(4), on,
+                                view_labels=unseen, completion=completion)
+    assert moving.tolist() == [10, 10]  # raw car: a tracked mover is not the wall behind it
+    static, _, _ = label_points(one_gaussian(car, 0.0), points, np.eye(4), on,
+                                view_labels=unseen, completion=completion)
+    assert static.tolist() == [50, 50]  # a static Gaussian's unseen points take the geometry's
+    off = replace(on, completion=replace(on.completion, moving_share_max=1.0))
+    kept, _, _ = label_points(one_gaussian(car, 1.0), points, np.eye(4), off,
+                              view_labels=unseen, completion=completion)
+    assert kept.tolist() == [50, 50]  # at 1 (the default) the geometry labels movers too
+
+
+def test_label_points_uses_the_completion_where_no_view_looked():
+    state = one_gaussian(GROUND, 0.0)
     points = np.array([[0.1, 0, 0], [0.2, 0, 0]], np.float32)
     views = np.array([GROUND, -1])
     completion = Completion(np.array([WALL, WALL], np.int16), np.array([0.8, 0.8], np.float32))

@@ -19,6 +19,10 @@ prediction. Per voxel (:func:`voxel_features`), at the mean of its returns:
   ``cloud_stride``-th return): linearity, planarity and scattering from the covariance's
   eigenvalues, the verticality of the normal, the spread, the neighbour count and the height span.
 
+With `moving_share_max` below 1, a point whose Gaussians the 4D model moves keeps their class
+(applied in :func:`splatlabel.extract.points.label_points`): a static classifier of geometry
+cannot tell a passing car from the building behind it.
+
 The classifier (:func:`fit_classifier`) is a two-layer MLP trained by Adam on standardised
 features, with a fixed seed and torch's CPU kernels: the same chunk gives the same labels.
 """
@@ -59,6 +63,9 @@ class CompletionConfig:
     seed: int = 0  # seeds the subset, the initial weights and the batches
     confidence_scale: float = 0.5  # a completed point's confidence = this x the classifier's
     # probability: ranked among the camera-seen points by it, not all after them
+    moving_share_max: float = 1.0  # a point whose Gaussian vote is more than this share from
+    # moving Gaussians keeps their class (the 4D model tracks it, static geometry cannot know
+    # it); 1 keeps none, as the published figures were measured, 0.5 is the measured option
 
 
 def cell_keys(xy: np.ndarray, cell: float, offset: tuple[int, int] = (0, 0)) -> np.ndarray:
@@ -128,13 +135,16 @@ class Completion:
     probability: np.ndarray  # float32 [N] the classifier's probability of that class
 
     def apply(self, index: np.ndarray, confidence: np.ndarray, view_labels: np.ndarray,
-              scale: float) -> np.ndarray:
-        """bool [N]: the returns no view saw that the geometry labels; their class index and
-        confidence (in place) become the geometry's, confidence ``scale · probability``."""
+              scale: float, keep: np.ndarray | None = None) -> np.ndarray:
+        """bool [N]: the returns no view saw that the geometry labels, but those `keep` [N]
+        marks; their class index and confidence (in place) become the geometry's, confidence
+        ``scale · probability``."""
         if self.labels.shape != view_labels.shape:
             raise ValueError(f"completion labels {self.labels.shape} and view labels "
                              f"{view_labels.shape} differ")
         taken = (view_labels < 0) & (self.labels >= 0)
+        if keep is not None:
+            taken &= ~np.asarray(keep, dtype=bool)
         index[taken] = self.labels[taken]
         confidence[taken] = scale * np.minimum(self.probability[taken], BELOW_ONE)
         return taken

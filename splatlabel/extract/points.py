@@ -96,6 +96,17 @@ def vote(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
     return np.divide(acc, total, out=np.zeros_like(acc), where=total > 0)
 
 
+def moving_share(motion_mask: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
+                 threshold: float, voter_weights: np.ndarray | None = None) -> np.ndarray:
+    """float32 [N]: the vote weight of the neighbours whose motion mask [M] is at least
+    `threshold` (moving Gaussians; dist, ids [N, k] as in :func:`vote`); 0 without neighbours."""
+    weights = neighbour_weights(dist, ids, eps, voter_weights)
+    moving = np.asarray(motion_mask)[np.where(np.isfinite(dist), ids, 0)] >= threshold
+    total = weights.sum(axis=1)
+    share = (weights * moving).sum(axis=1)
+    return np.where(total > 0, share / np.where(total > 0, total, 1.0), 0.0).astype(np.float32)
+
+
 def consensus(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, winner: np.ndarray,
               eps: float, voter_weights: np.ndarray | None = None) -> np.ndarray:
     """float32 [N]: the vote weight of the neighbours whose own argmax is the point's winning
@@ -185,8 +196,9 @@ def informed_share(state: GaussianFrameState, usable: np.ndarray, informed: np.n
 def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.ndarray,
                 cfg: PointLabelConfig, cache: StaticTreeCache | None = None,
                 usable: np.ndarray | None = None, view_factor: Callable | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """(probs [N, K] float32, confidence [N] float32) of points [N, 3] (world).
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(probs [N, K] float32, confidence [N] float32, moving share [N] float32: the vote weight
+    of moving Gaussians, :func:`moving_share`) of points [N, 3] (world).
 
     rows: the voting Gaussians of `state` (informed, usable), at least one; usable: all usable
     rows when some of them are uninformed (their weight lowers the confidence), else None;
@@ -195,6 +207,8 @@ def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.nd
     dist, ids, _ = neighbours(state, rows, points_world, cfg, cache)
     voter_weights = state.opacities if cfg.opacity_weighted else None
     probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
+    moving = moving_share(state.motion_mask, dist, ids, cfg.distance_epsilon,
+                          cfg.static_mask_threshold, voter_weights)
     winner = np.argmax(probs, axis=1)
     certainty = normalised_certainty(probs)
     if cfg.consensus:
@@ -211,7 +225,7 @@ def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.nd
         probs[far] = far_probs
         confidence[far] = (cfg.low_band * normalised_certainty(far_probs)
                            * cfg.radius / (far_dist + cfg.distance_epsilon))
-    return probs, confidence.astype(np.float32)
+    return probs, confidence.astype(np.float32), moving
 
 
 def fallback_voters(state: GaussianFrameState, rows: np.ndarray,
@@ -272,7 +286,8 @@ def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.n
     view_labels: int [N] the camera views' class index of each point, -1 = unseen
     (`splatlabel.extract.views`; used when `config.view_check.enabled`, None = no cross-check);
     completion: the geometry's classes of the points (`splatlabel.extract.completion`), taken
-    where view_labels says no view saw the point, when `config.completion.enabled`.
+    where view_labels says no view saw the point, when `config.completion.enabled`, except
+    where more than `completion.moving_share_max` of the vote comes from moving Gaussians.
     Returns (raw ids uint32 [N], confidence float32 [N], probs float32 [N, K] or None unless
     `config.points.keep_probs`).
     """
@@ -286,14 +301,16 @@ def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.n
         raw = np.zeros(len(points_world), dtype=np.uint32)
         confidence = np.full(len(points_world), np.nan, dtype=np.float32)
         return raw, confidence, probs if config.points.keep_probs else None
-    probs, confidence = vote_points(state, rows, points_world, config.points, cache,
-                                    usable if usable.size > rows.size else None,
-                                    view_check_factor(view_labels, config.view_check,
-                                                      len(points_world)))
+    probs, confidence, moving = vote_points(state, rows, points_world, config.points, cache,
+                                            usable if usable.size > rows.size else None,
+                                            view_check_factor(view_labels, config.view_check,
+                                                              len(points_world)))
     index = np.argmax(probs, axis=1)
     if completion is not None and view_labels is not None and config.completion.enabled:
+        # what the 4D model tracks as moving keeps its class: static geometry cannot know it
         taken = completion.apply(index, confidence, np.asarray(view_labels),
-                                 config.completion.confidence_scale)
+                                 config.completion.confidence_scale,
+                                 keep=moving > config.completion.moving_share_max)
         probs[taken] = one_hot_rows(index[taken], completion.probability[taken], probs.shape[1])
     raw = index_to_raw(index).astype(np.uint32)
     return raw, confidence, probs if config.points.keep_probs else None

@@ -28,8 +28,9 @@ from quality_report import (
 )
 from suites import ABLATIONS, DEGRADE_RULE, SUITES, Suite
 
+from splatlabel.classes import SEMANTICKITTI19
 from splatlabel.eval.tables import markdown_table
-from splatlabel.eval.verdicts import INPUT_ROW, PROJECTION, SPLATLABEL, VOTING, fmt
+from splatlabel.eval.verdicts import HYBRID, INPUT_ROW, SPLATLABEL, VOTING, fmt
 
 # the result directories whose figures the README shows (the latest run of each benchmark)
 KITTI_REAL = "kitti-real"
@@ -41,6 +42,7 @@ REAL_COLUMNS = ("mIoU-19", "mIoU-19 camera", "mIoU-19 own_view", "mIoU-19@65.3",
                 "AUGRC camera", "AUGRC own_view")  # means of the real-data suite
 SYNTHETIC_COLUMNS = ("mIoU-19", "mIoU-19@65.3", "AUGRC all", "AUGRC camera", "occ IoU",
                      "occ mIoU-19", "trail fraction")  # means of the suites with voxel labels
+UNSEEN_ROWS = ("views+completion", "SplatLabel")  # breakdown rows that label unseen points
 PER_SCENE_MIN_SCENES = 2  # a per-scene table is shown only for this many scenes or more
 LINE_LENGTH = 100  # the README's prose and command lines are wrapped at this many characters
 CONTINUED = " \\"  # end of a shell line that the next one continues
@@ -172,8 +174,9 @@ def degrade_rule() -> str:
         "floor alone decides.")
 
 
-def pair(values: dict, other: dict, key: str, other_key: str | None = None) -> str:
-    return f"{fmt(values.get(key))} / {fmt(other.get(other_key or key))}"
+def trio(runs: tuple[dict, ...], key: str) -> str:
+    """One metric of several runs, "a / b / c" (– where a run did not measure it)."""
+    return " / ".join(fmt(r.get(key)) for r in runs)
 
 
 def ratio(values: dict, other: dict, key: str) -> str:
@@ -181,31 +184,39 @@ def ratio(values: dict, other: dict, key: str) -> str:
     return "–" if a is None or not b else f"{a / b:.3f}"
 
 
+REAL_SEQUENCE_LABELLERS = (SPLATLABEL, VOTING, HYBRID)  # side by side in the per-sequence table
+REAL_SEQUENCE_METRICS = ("AUGRC all", "mIoU-19", "AUGRC camera", "mIoU-19 camera")
+
+
 def real_sequence_rows(q: QualityResult) -> list[list[str]]:
     rows = []
     for s in q.report.scenes:
-        sl, vote, proj = (summary_values(s, n) for n in (SPLATLABEL, VOTING, PROJECTION))
+        runs = tuple(summary_values(s, n) for n in REAL_SEQUENCE_LABELLERS)
         spread = q.judgement.variance.get(s.spec.name, {})
         stds = [f"± {fmt(spread[m]['std'])}" if m in spread else "–"
-                for m in ("AUGRC all", "mIoU-19")]
-        rows.append([s.spec.name, pair(sl, vote, "AUGRC all"), ratio(sl, vote, "AUGRC all"),
-                     pair(sl, vote, "mIoU-19"), pair(sl, proj, "mIoU-19 camera",
-                                                     "mIoU-19 own_view"), ", ".join(stds)])
+                for m in ("AUGRC all", "mIoU-19", "mIoU-19 camera")]
+        rows.append([s.spec.name, *(trio(runs, m) for m in REAL_SEQUENCE_METRICS),
+                     ratio(runs[0], runs[1], "AUGRC all"), ", ".join(stds)])
     return rows
 
 
 def kitti_real_sequences(results: Path) -> str:
     q = quality_result(results, KITTI_REAL)
-    table = markdown_table(["sequence", "AUGRC all: SplatLabel / voting", "ratio",
-                            "mIoU-19 all: SplatLabel / voting",
-                            f"mIoU-19 camera: SplatLabel / {INPUT_ROW}",
-                            "seed std (AUGRC, mIoU-19)"], real_sequence_rows(q))
+    names = " / ".join(REAL_SEQUENCE_LABELLERS)
+    table = markdown_table(["sequence", *(f"{m}: {names}" for m in REAL_SEQUENCE_METRICS),
+                            "AUGRC all: SplatLabel / voting",
+                            "seed std (AUGRC all, mIoU-19, mIoU-19 camera)"],
+                           real_sequence_rows(q))
     return "\n".join([quality_means(q, REAL_COLUMNS, per_scene=False), "", "Per sequence "
                       "(SplatLabel's first training seed):", "", table])
 
 
 def kitti_real_ablations(results: Path) -> str:
     q = quality_result(results, KITTI_REAL)
+    if not q.judgement.ablations:
+        return wrapped(f"The run in `results/{KITTI_REAL}/` ran no ablation variants "
+                       "(`--ablations`); the no-Gaussians labeller `views+completion` is its "
+                       "reference for what the Gaussians add.")
     return "\n".join([degrade_rule(), "", "Mean change over the sequences:", "",
                       variant_table(q.judgement.variant_verdicts), "", "Per sequence:", "",
                       ablation_table(q.judgement.ablations)])
@@ -240,6 +251,54 @@ def kitti_real_breakdown(results: Path) -> str:
     return "\n".join([json_source(f"{KITTI_REAL}/breakdown.json", " Per class and by distance: "
                                   f"[`breakdown.md`](results/{KITTI_REAL}/breakdown.md)."), "",
                       markdown_table(header, rows)])
+
+
+def kitti_real_unseen(results: Path) -> str:
+    """Per class, the share of the points outside every camera each labeller gets right, mean
+    over the sequences where the class has such points (results/kitti-real/breakdown.json)."""
+    breakdown = json.loads((results / KITTI_REAL / "breakdown.json").read_text())
+    labellers = [lab for lab in next(iter(breakdown.values()))["outside"] if lab in UNSEEN_ROWS]
+    rows = []
+    for k, name in enumerate(SEMANTICKITTI19):
+        entries = [e for e in breakdown.values() if e["outside_points"][k] > 0]
+        if not entries:
+            continue
+        cells = [f"{100 * statistics.fmean(e['outside'][lab][k] for e in entries):.1f}"
+                 for lab in labellers]
+        rows.append([name, str(len(entries)), str(sum(e["outside_points"][k] for e in entries)),
+                     *cells])
+    return "\n".join([json_source(f"{KITTI_REAL}/breakdown.json", " Points outside every "
+                                  "camera, per class: % labelled right (mean over the sequences "
+                                  "that have the class there)."), "", markdown_table(
+        ["class", "sequences", "points", *(f"% right: {lab}" for lab in labellers)], rows)])
+
+
+def kitti_real_loso(results: Path) -> str:
+    """The completion's confidence scale chosen leave-one-sequence-out (results/kitti-real/
+    loso.json, `benchmarks/loso.py`)."""
+    figures = json.loads((results / KITTI_REAL / "loso.json").read_text())
+    folds = figures["folds"]
+    names = list(dict.fromkeys(n for f in folds.values() for n in f["runs"]))
+    rows = [[scene, f"{f['scale']:g}", *(loso_cell(f["runs"].get(n)) for n in names)]
+            for scene, f in folds.items()]
+    rows.append(["mean", "", *(loso_mean(folds, n) for n in names)])
+    return "\n".join([json_source(f"{KITTI_REAL}/loso.json", " The completion's "
+                                  f"`confidence_scale` (default {figures['default_scale']:g}) "
+                                  "chosen on the other sequences by SplatLabel's AUGRC(all), "
+                                  "candidates " + ", ".join(f"{c:g}" for c in figures["scales"])
+                                  + "."), "", markdown_table(
+        ["held-out sequence", "scale chosen", *(f"AUGRC all {n}: in sample / LOSO"
+                                                for n in names)], rows)])
+
+
+def loso_cell(figures: dict | None) -> str:
+    return "–" if figures is None else f"{figures['in_sample']:.2f} / {figures['loso']:.2f}"
+
+
+def loso_mean(folds: dict, name: str) -> str:
+    runs = [f["runs"][name] for f in folds.values() if name in f["runs"]]
+    return (f"{statistics.fmean(r['in_sample'] for r in runs):.2f} / "
+            f"{statistics.fmean(r['loso'] for r in runs):.2f}")
 
 
 def kitti_real_targets(results: Path) -> str:
@@ -407,13 +466,32 @@ def scale(results: Path) -> str:
         ["target", "bound", *(f"{f['chunks']:,} chunks" for f in runs)], targets)])
 
 
+def render_native(results: Path) -> str:
+    """Native against pure-torch forward + backward, from one run (results/render-native/)."""
+    source = "render-native/render_native.json"
+    figures = json.loads((results / source).read_text())
+    rows = [[r["size"], f"{1000 * r['torch']['median_s']:.0f}",
+             f"{1000 * r['native']['median_s']:.0f}", f"{r['speedup']:.2f}×",
+             f"{r['torch']['peak_mib']:.0f}", f"{r['native']['peak_mib']:.0f}",
+             f"{r['max_abs_diff']:.1e}"] for r in figures["rows"]]
+    load = figures["uptime_before"].split("load average:")[1].strip()
+    return "\n".join([json_source(source, f" {figures['gaussians']:,} Gaussians, "
+                                  f"{figures['channels']} channels + depth, float32, "
+                                  f"{figures['threads']} threads, median of {figures['repeats']} "
+                                  f"alternating rounds; {figures['build']}; machine load before "
+                                  f"the run: `{load}` (1, 5, 15 min)."), "", markdown_table(
+        ["image", "torch ms", "native ms", "speed-up", "torch peak MiB", "native peak MiB",
+         "max abs difference"], rows)])
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
     "kitti-real-targets": kitti_real_targets, "kitti-real-sequences": kitti_real_sequences,
     "kitti-real-ablations": kitti_real_ablations, "kitti-real-breakdown": kitti_real_breakdown,
+    "kitti-real-unseen": kitti_real_unseen, "kitti-real-loso": kitti_real_loso,
     "standard-targets": standard_targets, "standard-scenes": standard_scenes,
     "standard-ablations": standard_ablations, "standard-seeds": standard_seeds,
     "kitti-mini": kitti_mini, "pictures": pictures, "segmenter": segmenter,
     "chunk-time": chunk_time, "chunk-time-default": chunk_time_default,
     "short-default-run": short_default_run,
-    "checkpoints": checkpoints, "scale": scale,
+    "checkpoints": checkpoints, "scale": scale, "render-native": render_native,
 }  # block name in the README's markers -> its function of the results directory

@@ -34,8 +34,8 @@ def test_every_block_writer_has_its_place_in_the_readme():
 
 def test_a_hand_edited_figure_is_caught_and_rendering_restores_it(tmp_path):
     text = render_readme.README.read_text()
-    edited = text.replace("| voting | 7.23 |", "| voting | 7.32 |", 1)
-    assert edited != text, "the kitti-real means table no longer has voting's mIoU-19 of 7.23"
+    edited = text.replace("| voting | 7.52 |", "| voting | 7.25 |", 1)
+    assert edited != text, "the kitti-real means table no longer has voting's mIoU-19 of 7.52"
     readme = tmp_path / "README.md"
     readme.write_text(edited)
     assert render_readme.check(readme) == ["kitti-real-sequences"]

@@ -97,9 +97,9 @@ def rasterize(
     camera.opencv_to_pixel_corner_K). Gaussians with camera z outside [near, far] are culled.
     backend: "auto" (gsplat when the tensors are on CUDA and gsplat is installed; on CPU pure
     torch, or the native extension where $SPLATLABEL_NATIVE_RENDER asks for it, see
-    render/native.py), "native" (the C++ CPU extension, an error if it cannot be built), "torch" (tile
-    compositor, recomputing backward), "torch-autograd" (same, plain autograd: more memory),
-    "gsplat".
+    render/native.py), "native" (the C++ CPU extension, an error if it cannot be built),
+    "torch" (tile compositor, recomputing backward), "torch-autograd" (same, plain autograd:
+    more memory), "gsplat".
     """
     if backend not in BACKENDS:
         raise ConfigError(f"rasterize: unknown backend {backend!r}, expected one of {BACKENDS}")

@@ -11,12 +11,12 @@ runs in a fresh process so the peak RSS it reports belongs to that renderer alon
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import resource
 import time
 from dataclasses import dataclass
 
 import torch
+from isolated import run_child
 
 WIDTH, HEIGHT, CHANNELS = 320, 96, 23
 FOCAL = 185.0  # KITTI's 718 px focal length scaled to a 320 px wide image
@@ -130,20 +130,7 @@ def measure(method: str, n: int, repeats: int, threads: int, queue) -> None:
 
 
 def run_isolated(method: str, n: int, repeats: int, threads: int):
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    proc = ctx.Process(target=measure, args=(method, n, repeats, threads, queue))
-    proc.start()
-    while True:  # poll, so a child that dies does not hang the benchmark
-        try:
-            result = queue.get(timeout=1.0)
-            break
-        except Exception as err:  # queue.Empty
-            if not proc.is_alive():
-                raise RuntimeError(f"benchmark child for {method} N={n} exited with "
-                                   f"{proc.exitcode}") from err
-    proc.join()
-    return result
+    return run_child(measure, method, n, repeats, threads)
 
 
 def main() -> None:

@@ -20,20 +20,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import platform
 import resource
 import statistics
 import subprocess
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from render import SceneSpec  # noqa: E402  (benchmarks/render.py: the scene's ranges)
+from isolated import run_child
+from render import SceneSpec  # benchmarks/render.py: the scene's ranges
 
 KITTI_FOCAL, KITTI_WIDTH = 718.0, 1241  # KITTI's camera: focal length (px) at full width
 BACKENDS = ("torch", "native")
@@ -124,24 +121,6 @@ def memory_child(backend: str, size: ImageSize, n: int, channels: int, threads: 
     render_once(backend, scene, viewmat, K, size)
     after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     queue.put({"peak_mib": (after - before) / KIB_PER_MIB, "rss_mib": after / KIB_PER_MIB})
-
-
-def run_child(target, *args):
-    """target(*args, queue) in a spawned process; its one result (an error if it dies)."""
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue()
-    proc = ctx.Process(target=target, args=args + (queue,))
-    proc.start()
-    while True:  # poll, so a child that dies does not hang the benchmark
-        try:
-            result = queue.get(timeout=1.0)
-            break
-        except Exception as err:  # queue.Empty
-            if not proc.is_alive():
-                raise RuntimeError(f"benchmark child {target.__name__}{args} exited with "
-                                   f"{proc.exitcode}") from err
-    proc.join()
-    return result
 
 
 def uptime() -> str:

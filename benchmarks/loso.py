@@ -41,12 +41,12 @@ from splatlabel.data import open_sequence
 from splatlabel.eval.points import PointEvalConfig, frame_domains, gather_points, labelled_frames
 from splatlabel.eval.selective import iou_risk_curves, rank_points
 from splatlabel.eval.tables import markdown_table
+from splatlabel.eval.verdicts import HYBRID  # folder and run name of the no-Gaussians baseline
 from splatlabel.extract.config import DEFAULT as DEFAULT_EXTRACT
 
 DEFAULT_SCALE = DEFAULT_EXTRACT.completion.confidence_scale  # the scale the runs were written at
 SCALES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0)  # the candidates of each LOSO fold
 CLASS_SET = "semantickitti19"  # the AUGRC of the targets
-HYBRID = "views+completion"  # folder (and row name) of the no-Gaussians baseline
 SELECTION_RUN = "splatlabel seed 0"  # the run whose AUGRC picks each fold's scale
 STORE_PREFIX = "store-seed"
 
@@ -141,12 +141,15 @@ def markdown(folds: dict) -> str:
     names = list(dict.fromkeys(n for f in folds.values() for n in f["runs"]))
     rows = [[scene, f"{f['scale']:g}", *(pair(f["runs"].get(n)) for n in names)]
             for scene, f in folds.items()]
-    means = [statistics.fmean(f["runs"][n][k] for f in folds.values() if n in f["runs"])
-             for n in names for k in ("in_sample", "loso")]
-    rows.append(["mean", "", *(f"{means[2 * j]:.2f} / {means[2 * j + 1]:.2f}"
-                               for j in range(len(names)))])
-    return markdown_table(["held-out sequence", "scale chosen on the other six",
+    rows.append(["mean", "", *(pair(mean_figures(folds, n)) for n in names)])
+    return markdown_table(["held-out sequence", "scale chosen on the others",
                            *(f"AUGRC all {n}: in sample / LOSO" for n in names)], rows)
+
+
+def mean_figures(folds: dict, name: str) -> dict:
+    """A run's in-sample and held-out AUGRC averaged over the folds that scored it."""
+    runs = [f["runs"][name] for f in folds.values() if name in f["runs"]]
+    return {k: statistics.fmean(r[k] for r in runs) for k in ("in_sample", "loso")}
 
 
 def pair(figures: dict | None) -> str:

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from loso import markdown as loso_table
 from quality import ablation_key
 from quality_judging import Judgement, judge
 from quality_report import (
@@ -275,30 +276,13 @@ def kitti_real_unseen(results: Path) -> str:
 
 def kitti_real_loso(results: Path) -> str:
     """The completion's confidence scale chosen leave-one-sequence-out (results/kitti-real/
-    loso.json, `benchmarks/loso.py`)."""
+    loso.json, `benchmarks/loso.py`, whose table this is)."""
     figures = json.loads((results / KITTI_REAL / "loso.json").read_text())
-    folds = figures["folds"]
-    names = list(dict.fromkeys(n for f in folds.values() for n in f["runs"]))
-    rows = [[scene, f"{f['scale']:g}", *(loso_cell(f["runs"].get(n)) for n in names)]
-            for scene, f in folds.items()]
-    rows.append(["mean", "", *(loso_mean(folds, n) for n in names)])
     return "\n".join([json_source(f"{KITTI_REAL}/loso.json", " The completion's "
                                   f"`confidence_scale` (default {figures['default_scale']:g}) "
                                   "chosen on the other sequences by SplatLabel's AUGRC(all), "
                                   "candidates " + ", ".join(f"{c:g}" for c in figures["scales"])
-                                  + "."), "", markdown_table(
-        ["held-out sequence", "scale chosen", *(f"AUGRC all {n}: in sample / LOSO"
-                                                for n in names)], rows)])
-
-
-def loso_cell(figures: dict | None) -> str:
-    return "–" if figures is None else f"{figures['in_sample']:.2f} / {figures['loso']:.2f}"
-
-
-def loso_mean(folds: dict, name: str) -> str:
-    runs = [f["runs"][name] for f in folds.values() if name in f["runs"]]
-    return (f"{statistics.fmean(r['in_sample'] for r in runs):.2f} / "
-            f"{statistics.fmean(r['loso'] for r in runs):.2f}")
+                                  + "."), "", loso_table(figures["folds"])])
 
 
 def kitti_real_targets(results: Path) -> str:

@@ -120,11 +120,10 @@ def class_table(result: dict) -> str:
 
 def outside_table(result: dict) -> str:
     """Per class: % of its points outside every camera labelled right, per labeller."""
-    labellers = [lab for lab in LABELLERS if lab in result["outside"]]
     rows = [[c, str(result["outside_points"][k])] + [f"{100 * result['outside'][lab][k]:.1f}"
-                                                     for lab in labellers]
+                                                     for lab in LABELLERS]
             for k, c in enumerate(SEMANTICKITTI19) if result["outside_points"][k] > 0]
-    return markdown_table(["class (outside the cameras)", "points", *labellers], rows)
+    return markdown_table(["class (outside the cameras)", "points", *LABELLERS], rows)
 
 
 def distance_table(result: dict) -> str:

@@ -58,6 +58,8 @@ from splatlabel.extract.knn import (
 )
 from splatlabel.model.state import GaussianFrameState
 
+WHOLE_VOTE = 1.0  # the largest share of a point's vote any group of voters can hold
+
 
 def normalised_certainty(probs: np.ndarray) -> np.ndarray:
     """float32 [N]: 1 − H(p) / log K of distributions probs [N, K] (rows summing to 1)."""
@@ -195,10 +197,12 @@ def informed_share(state: GaussianFrameState, usable: np.ndarray, informed: np.n
 
 def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.ndarray,
                 cfg: PointLabelConfig, cache: StaticTreeCache | None = None,
-                usable: np.ndarray | None = None, view_factor: Callable | None = None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(probs [N, K] float32, confidence [N] float32, moving share [N] float32: the vote weight
-    of moving Gaussians, :func:`moving_share`) of points [N, 3] (world).
+                usable: np.ndarray | None = None, view_factor: Callable | None = None,
+                with_moving_share: bool = False
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(probs [N, K] float32, confidence [N] float32, moving share [N] float32 — the vote weight
+    of moving Gaussians, :func:`moving_share`, None unless `with_moving_share`) of points [N, 3]
+    (world).
 
     rows: the voting Gaussians of `state` (informed, usable), at least one; usable: all usable
     rows when some of them are uninformed (their weight lowers the confidence), else None;
@@ -208,7 +212,7 @@ def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.nd
     voter_weights = state.opacities if cfg.opacity_weighted else None
     probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
     moving = moving_share(state.motion_mask, dist, ids, cfg.distance_epsilon,
-                          cfg.static_mask_threshold, voter_weights)
+                          cfg.static_mask_threshold, voter_weights) if with_moving_share else None
     winner = np.argmax(probs, axis=1)
     certainty = normalised_certainty(probs)
     if cfg.consensus:
@@ -301,16 +305,21 @@ def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.n
         raw = np.zeros(len(points_world), dtype=np.uint32)
         confidence = np.full(len(points_world), np.nan, dtype=np.float32)
         return raw, confidence, probs if config.points.keep_probs else None
+    completes = completion is not None and view_labels is not None and config.completion.enabled
+    # a share never exceeds the whole vote: at that bound no point is kept, nothing to compute
+    keeps_moving = completes and config.completion.moving_share_max < WHOLE_VOTE
     probs, confidence, moving = vote_points(state, rows, points_world, config.points, cache,
                                             usable if usable.size > rows.size else None,
                                             view_check_factor(view_labels, config.view_check,
-                                                              len(points_world)))
+                                                              len(points_world)),
+                                            with_moving_share=keeps_moving)
     index = np.argmax(probs, axis=1)
-    if completion is not None and view_labels is not None and config.completion.enabled:
+    if completes:
         # what the 4D model tracks as moving keeps its class: static geometry cannot know it
         taken = completion.apply(index, confidence, np.asarray(view_labels),
                                  config.completion.confidence_scale,
-                                 keep=moving > config.completion.moving_share_max)
+                                 keep=moving > config.completion.moving_share_max
+                                 if keeps_moving else None)
         probs[taken] = one_hot_rows(index[taken], completion.probability[taken], probs.shape[1])
     raw = index_to_raw(index).astype(np.uint32)
     return raw, confidence, probs if config.points.keep_probs else None

@@ -1,4 +1,4 @@
-"""Where the class-averaged AUGRC of one or more labellers comes from (issue 9's diagnosis).
+"""Where the class-averaged AUGRC of one or more labellers comes from.
 
     python benchmarks/augrc_breakdown.py --gt SEQ --pred NAME=DIR [NAME=DIR ...]
                                          [--coverage 0.05 0.3]

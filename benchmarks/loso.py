@@ -1,20 +1,25 @@
 """Leave-one-sequence-out (LOSO) figures of the label constants chosen on the real sequences.
 
-    python benchmarks/loso.py --work DIR/work [--json OUT] [--scales 0.1,0.2,...]
+    python benchmarks/loso.py --work DIR/work [--json OUT] [--weights 0.3,...] [--scales 0.1,...]
 
-DIR is a `benchmarks/quality.py --suite kitti-real` run. The one constant of the labels that was
-chosen on real data is the completion's ``confidence_scale``: a point no camera saw takes the
-geometric classifier's class with confidence ``scale x probability``, which decides where it
-ranks among the camera-seen points. It changes no label, only that ranking, so AUGRC is the
-figure it was chosen on and the only one it moves.
+DIR is a `benchmarks/quality.py --suite kitti-real` run (its SplatLabel stores keep the
+per-point distributions: the suite passes ``--keep-probabilities``). Two constants of the labels
+are chosen on real data:
 
-The completed points' confidences are rescaled exactly from the run's files (they were written
-at the pipeline's scale): SplatLabel's are the points its store's ``views`` unit left unseen and
-its completion labelled; views+completion's are the points it labelled and the voting baseline
-(the same vote) did not. For each sequence held out in turn, the scale of ``--scales`` with the
-lowest mean AUGRC(all) of SplatLabel's first training seed over the other sequences is chosen,
-and every labeller and seed is scored on the held-out sequence at that scale. In-sample figures
-are at the pipeline's default scale. Prints Markdown; ``--json`` keeps every figure.
+* the fusion's ``gaussian_weight`` w (`splatlabel.extract.fusion`): a point a camera view saw
+  takes the argmax of p_g^w · p_v^(1-w) of the Gaussians' vote and the views' posterior, with
+  the fused maximum as its confidence;
+* the completion's ``confidence_scale``: a point no view saw takes the geometric classifier's
+  class with confidence ``scale x probability``, which decides where it ranks among the others.
+
+Both are re-applied exactly from the run's files: the Gaussians' vote (``gaussian_probs`` of the
+Parquet point tables), the views' top classes and the completion (the store's ``views`` unit);
+at the pipeline's defaults the rebuilt labels equal the written ones (checked, the count of
+points that differ is printed). For each sequence held out in turn, the (w, scale) pair with the
+lowest AUGRC(all), averaged over SplatLabel's seeds and the other sequences, is chosen, and every
+run is scored on the held-out sequence at that pair. Views+completion has no Gaussians: only its
+scale is refitted (on its own AUGRC). In-sample figures are at the defaults. Prints Markdown;
+``--json`` keeps every figure.
 """
 
 from __future__ import annotations
@@ -23,137 +28,251 @@ import argparse
 import json
 import statistics
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 from suites import KITTI_REAL, shared_data_dir
 
 from pipeline.library import (
     COMPLETION_LABELS,
     COMPLETION_LABELS_FILE,
-    VIEW_LABELS,
-    VIEWS_FILE,
+    COMPLETION_PROBABILITY,
+    COMPLETION_PROBABILITY_FILE,
+    VIEW_CLASSES_FILE,
+    VIEW_PROBS_FILE,
     read_frame_arrays,
+    view_top_arrays,
 )
 from splatlabel.classes import CLASS_SETS, raw_to_index
 from splatlabel.data import open_sequence
+from splatlabel.eval.confusion import evaluate_set
 from splatlabel.eval.points import PointEvalConfig, frame_domains, gather_points, labelled_frames
 from splatlabel.eval.selective import iou_risk_curves, rank_points
 from splatlabel.eval.tables import markdown_table
 from splatlabel.eval.verdicts import HYBRID  # folder and run name of the no-Gaussians baseline
+from splatlabel.extract.completion import BELOW_ONE
 from splatlabel.extract.config import DEFAULT as DEFAULT_EXTRACT
+from splatlabel.extract.fusion import fuse
+from splatlabel.extract.writers import PARQUET_DIR
 
 DEFAULT_SCALE = DEFAULT_EXTRACT.completion.confidence_scale  # the scale the runs were written at
-SCALES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0)  # the candidates of each LOSO fold
-CLASS_SET = "semantickitti19"  # the AUGRC of the targets
-SELECTION_RUN = "splatlabel seed 0"  # the run whose AUGRC picks each fold's scale
+DEFAULT_WEIGHT = DEFAULT_EXTRACT.fusion.gaussian_weight  # the fusion weight they were written at
+SCALES = (0.3, 0.4, 0.5, 0.6, 0.7)  # the scale's candidates in each fold
+WEIGHTS = (0.3, 0.4, 0.5, 0.6, 0.7, 1.0)  # the fusion weight's candidates (1 = Gaussians alone)
+CLASS_SET = "semantickitti19"  # the class set of the targets
+SPLATLABEL_PREFIX = "splatlabel seed "  # run names of SplatLabel's seeds
 STORE_PREFIX = "store-seed"
+FIGURES = ("augrc_all", "miou_all", "augrc_camera", "miou_camera")  # scored per run and fold
+
+
+def scores(gt: np.ndarray, pred: np.ndarray, confidence: np.ndarray) -> tuple[float, float]:
+    """(class-averaged AUGRC x 100, mIoU x 100) of class-set indices gt, pred [M]."""
+    class_set = CLASS_SETS[CLASS_SET]
+    curves = iou_risk_curves(gt, pred, rank_points(confidence), class_set.num_classes)
+    miou = 100.0 * evaluate_set(gt, pred, class_set).miou if gt.size else float("nan")
+    return curves.augrc, miou
 
 
 @dataclass
 class ScoredRun:
-    """One labeller run on one sequence, with its completed points marked."""
+    """One labeller run on one sequence, with what the two constants change marked.
+
+    All arrays cover the sequence's labelled points in the class set, in evaluation order."""
 
     gt: np.ndarray  # int64 [M] ground-truth class (the class set's indices)
-    pred: np.ndarray  # int64 [M] predicted class (-1: not labelled)
-    confidence: np.ndarray  # float32 [M]
-    completed: np.ndarray  # bool [M] labelled by the completion at DEFAULT_SCALE
+    pred: np.ndarray  # int64 [M] written class (-1: not labelled)
+    confidence: np.ndarray  # float32 [M] written confidence
+    camera: np.ndarray  # bool [M] the evaluator's camera domain
+    completed: np.ndarray  # bool [M] labelled by the completion (no view saw the point)
+    completion_probability: np.ndarray  # float32 [M] the classifier's probability there
+    seen: np.ndarray | None = None  # bool [M] a view saw the point (fused); None: no fusion
+    gaussian_probs: np.ndarray | None = None  # float32 [S, K19] the Gaussians' vote (seen rows)
+    view_classes: np.ndarray | None = None  # int64 [S, k] the views' top classes (seen rows)
+    view_probs: np.ndarray | None = None  # float32 [S, k] their probabilities
+    fused: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # weight ->
+    # (class, confidence) [S] of the seen points, computed once per weight
 
-    def augrc(self, scale: float) -> float:
-        """Class-averaged AUGRC x 100 with the completed points' confidence at `scale`."""
-        confidence = self.confidence.copy()
-        confidence[self.completed] *= np.float32(scale / DEFAULT_SCALE)
-        curves = iou_risk_curves(self.gt, self.pred, rank_points(confidence),
-                                 CLASS_SETS[CLASS_SET].num_classes)
-        return curves.augrc
+    def fused_labels(self, weight: float) -> tuple[np.ndarray, np.ndarray]:
+        """(class-set index, confidence) [S] of the seen points with the fusion at `weight`."""
+        if weight not in self.fused:
+            cfg = replace(DEFAULT_EXTRACT.fusion, gaussian_weight=weight)
+            fused = fuse(self.gaussian_probs, self.view_classes, self.view_probs, cfg)
+            self.fused[weight] = (CLASS_SETS[CLASS_SET].map_indices(fused.argmax(axis=1)),
+                                  fused.max(axis=1))
+        return self.fused[weight]
+
+    def labels(self, weight: float, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """(pred, confidence) [M] with the fusion at `weight` and the completion at `scale`."""
+        pred, confidence = self.pred.copy(), self.confidence.copy()
+        confidence[self.completed] = scale * np.minimum(
+            self.completion_probability[self.completed], BELOW_ONE)
+        if self.seen is not None:
+            pred[self.seen], confidence[self.seen] = self.fused_labels(weight)
+        return pred, confidence
+
+    def augrc(self, weight: float, scale: float) -> float:
+        return scores(self.gt, *self.labels(weight, scale))[0]
+
+    def figures(self, weight: float, scale: float) -> dict[str, float]:
+        """The four FIGURES at (weight, scale)."""
+        pred, confidence = self.labels(weight, scale)
+        augrc_all, miou_all = scores(self.gt, pred, confidence)
+        cam = self.camera
+        augrc_camera, miou_camera = scores(self.gt[cam], pred[cam], confidence[cam])
+        return dict(zip(FIGURES, (augrc_all, miou_all, augrc_camera, miou_camera), strict=True))
+
+    def mismatches(self) -> int:
+        """Points whose rebuilt label or confidence at the defaults differs from the written."""
+        pred, confidence = self.labels(DEFAULT_WEIGHT, DEFAULT_SCALE)
+        return int(np.count_nonzero((pred != self.pred) | ~np.isclose(confidence,
+                                                                       self.confidence)))
 
 
-def store_completed(store: Path, seq) -> list[np.ndarray]:
-    """Per labelled frame, bool [N]: the points SplatLabel's completion labelled (no view saw
-    them, the geometry named a class), from the store's views unit."""
+def views_unit(store: Path, seq) -> Path:
+    """The store's one views unit (one chunk: the suite's sequences are one chunk long)."""
     units = sorted((store / "work" / seq.path.name / "views").glob("*/"))
     if len(units) != 1:
         raise SystemExit(f"{store}: expected one views unit (one chunk), found {len(units)}")
-    frames = labelled_frames(seq)
-    lengths = {i: seq.num_points(i) for i in frames}
-    views = read_frame_arrays(units[0] / VIEWS_FILE, str(units[0]), VIEW_LABELS, lengths)
-    path = units[0] / COMPLETION_LABELS_FILE
-    if not path.is_file():
-        return [np.zeros(lengths[i], bool) for i in frames]
-    geometry = read_frame_arrays(path, str(path), COMPLETION_LABELS, lengths)
-    return [(views[i] < 0) & (geometry[i] >= 0) for i in frames]
+    return units[0]
 
 
-def kept(seq, frames: list[int], per_frame: list[np.ndarray]) -> np.ndarray:
+def kept(seq, frames: list[int], per_frame: dict[int, np.ndarray]) -> np.ndarray:
     """Per-frame arrays over all points, cut to the labelled points in evaluation order (as
     `gather_points` keeps them)."""
-    return np.concatenate([values[raw_to_index(seq.semantic(i)) >= 0]
-                           for i, values in zip(frames, per_frame, strict=True)])
+    return np.concatenate([per_frame[i][raw_to_index(seq.semantic(i)) >= 0] for i in frames])
 
 
-def scored(points, completed: np.ndarray) -> ScoredRun:
-    """A ScoredRun of gathered points in the class set (points outside it dropped)."""
-    class_set = CLASS_SETS[CLASS_SET]
-    gt, pred = class_set.map_indices(points.gt19), class_set.map_indices(points.pred19)
-    inside = gt >= 0
-    return ScoredRun(gt[inside], pred[inside], points.confidence[inside], completed[inside])
+def store_arrays(store: Path, seq, frames: list[int]) -> dict[str, np.ndarray]:
+    """The views unit's top classes and probabilities, the completion's class and probability
+    and the Parquet tables' Gaussian vote of each labelled point (evaluation order)."""
+    unit = views_unit(store, seq)
+    lengths = {i: seq.num_points(i) for i in frames}
+    classes_kind, probs_kind = view_top_arrays(DEFAULT_EXTRACT.fusion.top_k)
+    read = {name: read_frame_arrays(unit / file, str(unit / file), kind, lengths)
+            for name, file, kind in (("classes", VIEW_CLASSES_FILE, classes_kind),
+                                     ("probs", VIEW_PROBS_FILE, probs_kind),
+                                     ("geometry", COMPLETION_LABELS_FILE, COMPLETION_LABELS),
+                                     ("probability", COMPLETION_PROBABILITY_FILE,
+                                      COMPLETION_PROBABILITY))}
+    tables = store / "sequences" / seq.path.name / PARQUET_DIR / "points"
+    read["gaussian"] = {}
+    for i in frames:
+        path = tables / f"{seq.frame_ids[i]}.parquet"
+        column = pq.read_table(path, columns=["gaussian_probs"])["gaussian_probs"]
+        flat = np.asarray(column.combine_chunks().flatten(), dtype=np.float32)
+        read["gaussian"][i] = flat.reshape(lengths[i], -1)
+    return {name: kept(seq, frames, values) for name, values in read.items()}
+
+
+def splatlabel_run(points, arrays: dict[str, np.ndarray], camera: np.ndarray) -> ScoredRun:
+    """A SplatLabel store's ScoredRun (gathered points, its store_arrays)."""
+    seen = arrays["classes"][:, 0] >= 0
+    return ScoredRun(points.gt19, points.pred19, points.confidence, camera,
+                     ~seen & (arrays["geometry"] >= 0),
+                     arrays["probability"].astype(np.float32), seen,
+                     arrays["gaussian"][seen], arrays["classes"][seen].astype(np.int64),
+                     arrays["probs"][seen].astype(np.float32))
 
 
 def scene_runs(scene_dir: Path, seq) -> dict[str, ScoredRun]:
     """Run name -> scored run, for SplatLabel's seeds and views+completion on one sequence."""
     frames = labelled_frames(seq)
-    masks = frame_domains(seq, frames, PointEvalConfig(with_domains=False))
+    masks = frame_domains(seq, frames, PointEvalConfig())
     runs = {}
     for store in sorted(scene_dir.glob(f"{STORE_PREFIX}*")):
         pred_dir = store / "sequences" / seq.path.name
         if (pred_dir / "predictions").is_dir():
             points = gather_points(seq, pred_dir, frames, masks=masks)
-            name = f"splatlabel seed {store.name.removeprefix(STORE_PREFIX)}"
-            runs[name] = scored(points, kept(seq, frames, store_completed(store, seq)))
+            name = f"{SPLATLABEL_PREFIX}{store.name.removeprefix(STORE_PREFIX)}"
+            arrays = store_arrays(store, seq, frames)
+            runs[name] = splatlabel_run(points, arrays, points.domains["camera"])
     voting = gather_points(seq, scene_dir / "voting", frames, masks=masks)
     hybrid = gather_points(seq, scene_dir / HYBRID, frames, masks=masks)
-    runs[HYBRID] = scored(hybrid, (voting.pred19 < 0) & (hybrid.pred19 >= 0))
+    completed = (voting.pred19 < 0) & (hybrid.pred19 >= 0)
+    # the written confidence is scale x probability (below one) on the completed points
+    probability = np.where(completed, hybrid.confidence / DEFAULT_SCALE, 0).astype(np.float32)
+    runs[HYBRID] = ScoredRun(hybrid.gt19, hybrid.pred19, hybrid.confidence,
+                             hybrid.domains["camera"], completed, probability)
+    for name, run in runs.items():
+        print(f"[loso] {seq.path.name} {name}: {run.mismatches()} points differ from the "
+              "written labels at the defaults", file=sys.stderr, flush=True)
     return runs
 
 
-def fold_scale(augrc: dict[str, dict[str, dict[float, float]]], held_out: str,
-               scales: tuple[float, ...]) -> float:
-    """The scale with the lowest mean AUGRC of SELECTION_RUN over the sequences but `held_out`."""
-    others = [s for s in augrc if s != held_out and SELECTION_RUN in augrc[s]]
-    return min(scales, key=lambda c: (statistics.fmean(augrc[s][SELECTION_RUN][c]
-                                                       for s in others), abs(c - DEFAULT_SCALE)))
+def candidates(run: ScoredRun, weights: tuple[float, ...],
+               scales: tuple[float, ...]) -> dict[tuple[float, float], float]:
+    """(weight, scale) -> AUGRC(all); a run without fusion varies only in scale."""
+    grid = weights if run.seen is not None else (DEFAULT_WEIGHT,)
+    return {(w, c): run.augrc(w, c) for w in grid for c in scales}
 
 
-def loso(augrc: dict[str, dict[str, dict[float, float]]], scales: tuple[float, ...]) -> dict:
-    """Per held-out sequence: the chosen scale, and each run's in-sample and held-out AUGRC."""
-    out = {}
-    for scene, runs in augrc.items():
-        chosen = fold_scale(augrc, scene, scales)
-        out[scene] = {"scale": chosen, "runs": {
-            name: {"in_sample": values[DEFAULT_SCALE], "loso": values[chosen]}
-            for name, values in runs.items()}}
-    return out
+def fold_choice(augrc: dict[str, dict[str, dict]], held_out: str, name: str) -> tuple:
+    """The (weight, scale) with the lowest mean AUGRC(all) over the other sequences of the runs
+    that choose for `name`: SplatLabel's seeds for a seed, the run itself otherwise."""
+    choosers = ([n for n in augrc[held_out] if n.startswith(SPLATLABEL_PREFIX)]
+                if name.startswith(SPLATLABEL_PREFIX) else [name])
+    values = [augrc[s][n] for s in augrc if s != held_out for n in choosers if n in augrc[s]]
+    return min(values[0], key=lambda pair: (statistics.fmean(v[pair] for v in values),
+                                            abs(pair[0] - DEFAULT_WEIGHT),
+                                            abs(pair[1] - DEFAULT_SCALE)))
+
+
+def loso(runs: dict[str, dict[str, ScoredRun]], augrc: dict[str, dict[str, dict]]) -> dict:
+    """Per held-out sequence and run: the constants chosen on the others, and its FIGURES in
+    sample (defaults) and held out (the fold's constants)."""
+    folds = {}
+    for scene, scene_runs_ in runs.items():
+        folds[scene] = {}
+        for name, run in scene_runs_.items():
+            weight, scale = fold_choice(augrc, scene, name)
+            folds[scene][name] = {"weight": weight if run.seen is not None else None,
+                                  "scale": scale,
+                                  "in_sample": run.figures(DEFAULT_WEIGHT, DEFAULT_SCALE),
+                                  "loso": run.figures(weight, scale)}
+    return folds
+
+
+def run_names(folds: dict) -> list[str]:
+    return list(dict.fromkeys(n for fold in folds.values() for n in fold))
+
+
+def mean_figures(folds: dict, name: str, kind: str) -> dict[str, float]:
+    """A run's FIGURES (`kind`: in_sample or loso) averaged over the folds that scored it."""
+    entries = [fold[name][kind] for fold in folds.values() if name in fold]
+    return {f: statistics.fmean(e[f] for e in entries) for f in FIGURES}
 
 
 def markdown(folds: dict) -> str:
-    """Per sequence: the fold's scale and each run's AUGRC in sample / held out; then means."""
-    names = list(dict.fromkeys(n for f in folds.values() for n in f["runs"]))
-    rows = [[scene, f"{f['scale']:g}", *(pair(f["runs"].get(n)) for n in names)]
-            for scene, f in folds.items()]
-    rows.append(["mean", "", *(pair(mean_figures(folds, n)) for n in names)])
-    return markdown_table(["held-out sequence", "scale chosen on the others",
-                           *(f"AUGRC all {n}: in sample / LOSO" for n in names)], rows)
+    """Per held-out sequence: the constants chosen on the others and each run's AUGRC(all) and
+    camera-domain mIoU in sample / held out; then the means of all four figures."""
+    names = run_names(folds)
+    main = next((n for n in names if n.startswith(SPLATLABEL_PREFIX)), names[0])
+    rows = []
+    for scene, fold in folds.items():
+        chosen = fold.get(main, {})
+        rows.append([scene, f"{chosen.get('weight') or '–'}", f"{chosen.get('scale', '–')}",
+                     *(pair(fold.get(n), f) for n in names
+                       for f in ("augrc_all", "miou_camera"))])
+    header = ["held-out sequence", "w chosen", "scale chosen",
+              *(f"{n}: {f} in sample / LOSO" for n in names for f in ("AUGRC all",
+                                                                      "mIoU camera"))]
+    means = [[n, *(f"{mean_figures(folds, n, 'in_sample')[f]:.2f} / "
+                   f"{mean_figures(folds, n, 'loso')[f]:.2f}" for f in FIGURES)] for n in names]
+    return "\n\n".join([markdown_table(header, rows), markdown_table(
+        ["mean over the sequences", "AUGRC all", "mIoU all", "AUGRC camera", "mIoU camera"],
+        means)])
 
 
-def mean_figures(folds: dict, name: str) -> dict:
-    """A run's in-sample and held-out AUGRC averaged over the folds that scored it."""
-    runs = [f["runs"][name] for f in folds.values() if name in f["runs"]]
-    return {k: statistics.fmean(r[k] for r in runs) for k in ("in_sample", "loso")}
+def pair(entry: dict | None, figure: str) -> str:
+    if entry is None:
+        return "–"
+    return f"{entry['in_sample'][figure]:.2f} / {entry['loso'][figure]:.2f}"
 
 
-def pair(figures: dict | None) -> str:
-    return "–" if figures is None else f"{figures['in_sample']:.2f} / {figures['loso']:.2f}"
+def parse_floats(text: str, default: float) -> tuple[float, ...]:
+    return tuple(sorted({float(c) for c in text.split(",")} | {default}))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -161,25 +280,33 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--work", type=Path, required=True, help="quality.py OUT/work directory")
     p.add_argument("--json", type=Path, help="write every figure here")
+    p.add_argument("--weights", default=",".join(f"{c:g}" for c in WEIGHTS),
+                   help="comma list of candidate fusion weights")
     p.add_argument("--scales", default=",".join(f"{c:g}" for c in SCALES),
                    help="comma list of candidate confidence scales")
     args = p.parse_args(argv)
-    scales = tuple(sorted({float(c) for c in args.scales.split(",")} | {DEFAULT_SCALE}))
-    augrc = {}
+    weights = parse_floats(args.weights, DEFAULT_WEIGHT)
+    scales = parse_floats(args.scales, DEFAULT_SCALE)
+    runs, augrc = {}, {}
     for spec in KITTI_REAL.scenes:
         if (args.work / spec.name / HYBRID).is_dir():
             seq = open_sequence(shared_data_dir() / spec.shared)
-            runs = scene_runs(args.work / spec.name, seq)
-            augrc[spec.name] = {n: {c: r.augrc(c) for c in scales} for n, r in runs.items()}
-            print(f"[loso] {spec.name}: {len(runs)} runs scored", file=sys.stderr, flush=True)
-    if len(augrc) < 2:
-        raise SystemExit(f"{args.work}: LOSO needs two scored sequences, found {len(augrc)}")
-    folds = loso(augrc, scales)
+            runs[spec.name] = scene_runs(args.work / spec.name, seq)
+            augrc[spec.name] = {n: candidates(r, weights, scales)
+                                for n, r in runs[spec.name].items()}
+            print(f"[loso] {spec.name}: {len(runs[spec.name])} runs scored", file=sys.stderr,
+                  flush=True)
+    if len(runs) < 2:
+        raise SystemExit(f"{args.work}: LOSO needs two scored sequences, found {len(runs)}")
+    folds = loso(runs, augrc)
     print(markdown(folds))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"default_scale": DEFAULT_SCALE, "scales": scales,
-                                         "augrc": augrc, "folds": folds}, indent=1))
+        flat = {s: {n: {f"{w:g},{c:g}": v for (w, c), v in grid.items()}
+                    for n, grid in by_run.items()} for s, by_run in augrc.items()}
+        args.json.write_text(json.dumps({
+            "default_weight": DEFAULT_WEIGHT, "default_scale": DEFAULT_SCALE,
+            "weights": weights, "scales": scales, "augrc_all": flat, "folds": folds}, indent=1))
     return 0
 
 

@@ -1,4 +1,4 @@
-"""How much of the moving actors' LiDAR the motion initialisation finds (issue 9's diagnosis).
+"""How much of the moving actors' LiDAR the motion initialisation finds.
 
     python benchmarks/motion.py --sequence SEQ [--start 0] [--frames 40] [--stride 2]
                                 [--min-free-frames 3] [--min-speed 0.05]

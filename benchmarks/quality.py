@@ -1,4 +1,4 @@
-"""Label quality of SplatLabel against the projection and voting baselines (issue 9).
+"""Label quality of SplatLabel against the projection, voting and views+completion baselines.
 
     python benchmarks/quality.py --suite smoke|standard|kitti-mini|kitti-real --out DIR
                                  [--labellers projection,voting,splatlabel] [--ablations]

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import statistics
 from dataclasses import asdict, dataclass
 
 from quality_runs import SceneResult
@@ -29,6 +30,21 @@ class Judgement:
 def scene_runs(scenes: list[SceneResult]) -> dict[str, dict[str, dict]]:
     """scene -> run name -> figures, for the runs that finished."""
     return {s.spec.name: {r.name: headline(r) for r in s.runs if r.ok} for s in scenes}
+
+
+def seed_mean_runs(scenes: list[SceneResult]) -> dict[str, dict[str, dict]]:
+    """`scene_runs` with SplatLabel's figures the mean over its training seeds (the real
+    targets are judged on that mean; a figure some seed lacks is left out)."""
+    out = scene_runs(scenes)
+    for s in scenes:
+        seeds = [headline(r) for r in s.runs if r.ok and r.labeller == "splatlabel"
+                 and r.role != "ablation"]
+        if len(seeds) > 1:
+            shared = set.intersection(*(set(k for k, v in f.items() if v is not None)
+                                        for f in seeds))
+            out[s.spec.name][verdicts.SPLATLABEL] = {
+                k: statistics.fmean(f[k] for f in seeds) for k in shared}
+    return out
 
 
 def seed_variance(scenes: list[SceneResult]) -> Variance:
@@ -63,8 +79,10 @@ def target_checks(scenes: list[SceneResult], ablations: list[dict]) -> list[dict
 
 def real_target_checks(scenes: list[SceneResult], ablations: list[dict],
                        variance: Variance) -> list[dict]:
-    """Issue 18's targets (as report.json stores them)."""
-    checks = verdicts.real_target_checks(scene_runs(scenes), ablations, variance, REAL_TARGETS)
+    """The real-data targets (as report.json stores them), SplatLabel's figures the mean over its
+    training seeds."""
+    checks = verdicts.real_target_checks(seed_mean_runs(scenes), ablations, variance,
+                                         REAL_TARGETS)
     return [check_json(c) for c in checks]
 
 

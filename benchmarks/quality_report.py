@@ -31,7 +31,7 @@ SUMMARY_COLUMNS = ("mIoU-19", "mIoU-19 camera", "mIoU-19 own_view", "mIoU-19@65.
 TRAIL_NOTE = ("Trails (`splatlabel.eval.trails`): occupied voxels that the ground truth holds "
               "empty, inside a moving actor's box at another frame's pose, outside every actor's "
               "current box; per frame, and as a fraction of the moving actors' current voxels.")
-TARGET_ISSUES = {"synthetic": "issue 9", "real": "issue 18"}  # which issue set each target kind
+TARGET_KINDS = {"synthetic": "synthetic scenes", "real": "real data"}  # each target kind in words
 VERDICT_WORDS = {True: "met", False: "**missed**", None: "not measured"}
 STAMP_TIME = "%Y-%m-%d %H:%M UTC"  # how a report states when it was measured
 # the line of report.md that states where and when the runs were measured
@@ -230,7 +230,7 @@ def suite_markdown(suite: Suite, scenes: list[SceneResult], judgement: Judgement
                    stamp: RunStamp, seconds: float, out: Path) -> str:
     """report.md of a suite written to OUT (it links only the pictures present there)."""
     parts = header_markdown(suite, stamp, seconds)
-    parts += [f"## Targets ({TARGET_ISSUES[suite.targets]}; means over the scenes where "
+    parts += [f"## Targets ({TARGET_KINDS[suite.targets]}; means over the scenes where "
               "both were measured)", targets_table(judgement.checks), ""]
     if len(scenes) > 1:
         parts += [f"## Means over the {len(scenes)} scenes", mean_table(scenes), "",

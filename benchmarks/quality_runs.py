@@ -141,7 +141,8 @@ def job_args(seq_dir: Path, store: Path, suite: Suite, seed: int,
     for flag, value in optional.items():
         if value is not None:
             args += [flag, str(value)]
-    return args + (["--inline"] if s.inline else []) + list(flags)
+    args += ["--inline"] if s.inline else []
+    return args + (["--keep-probabilities"] if s.keep_probabilities else []) + list(flags)
 
 
 def stage_seconds(store: Path, seq_name: str,

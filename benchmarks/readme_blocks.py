@@ -275,18 +275,26 @@ def kitti_real_unseen(results: Path) -> str:
 
 
 def kitti_real_loso(results: Path) -> str:
-    """The completion's confidence scale chosen leave-one-sequence-out (results/kitti-real/
-    loso.json, `benchmarks/loso.py`, whose table this is)."""
+    """The fusion weight and the completion's confidence scale chosen leave-one-sequence-out
+    (results/kitti-real/loso.json, `benchmarks/loso.py`, whose tables these are)."""
     figures = json.loads((results / KITTI_REAL / "loso.json").read_text())
-    return "\n".join([json_source(f"{KITTI_REAL}/loso.json", " The completion's "
-                                  f"`confidence_scale` (default {figures['default_scale']:g}) "
-                                  "chosen on the other sequences by SplatLabel's AUGRC(all), "
-                                  "candidates " + ", ".join(f"{c:g}" for c in figures["scales"])
-                                  + "."), "", loso_table(figures["folds"])])
+    listed = ", ".join(f"{c:g}" for c in figures["weights"])
+    scales = ", ".join(f"{c:g}" for c in figures["scales"])
+    return "\n".join([json_source(f"{KITTI_REAL}/loso.json", " The fusion's `gaussian_weight` w "
+                                  f"(default {figures['default_weight']:g}; candidates {listed}) "
+                                  "and the completion's `confidence_scale` (default "
+                                  f"{figures['default_scale']:g}; candidates {scales}), chosen "
+                                  "together on the other sequences by SplatLabel's AUGRC(all)."),
+                      "", loso_table(figures["folds"])])
 
 
 def kitti_real_targets(results: Path) -> str:
-    return quality_targets(quality_result(results, KITTI_REAL))
+    """The real targets; SplatLabel's column is the mean over its training seeds."""
+    q = quality_result(results, KITTI_REAL)
+    stamp = q.report.stamp
+    seeds = f" {', '.join(str(seed) for seed in stamp.seeds)}" if stamp else ""
+    return "\n".join([source_line(q), "", f"SplatLabel: the mean over its training seeds{seeds}.",
+                      "", targets_table(q.judgement.checks, "reference")])
 
 
 def standard_targets(results: Path) -> str:

@@ -76,6 +76,8 @@ class SplatLabelSettings:
     inline: bool = False  # --inline: every stage in one process, without Ray (tests, debugging)
     num_cpus: int | None = 2  # --num-cpus of the embedded Ray (None: all)
     train_cpus: int | None = None  # --train-cpus, torch threads per training (None: the job's rule)
+    keep_probabilities: bool = False  # --keep-probabilities: the stores keep the per-point
+    # distributions `loso.py` refits the fusion from
     keep_stores: bool = False  # reuse a run's store (the job resumes what it finished) and the
     # baselines that finished, instead of deleting them first: continue a benchmark that was
     # stopped, on unchanged code
@@ -147,7 +149,7 @@ KITTI_REAL = Suite(
     name="kitti-real",
     scenes=tuple(SceneSpec(f"kitti-{s}", shared=f"semantickitti-mini/sequences/{s}")
                  for s in REAL_SEQUENCES),
-    splatlabel=SplatLabelSettings(preset="small", seeds=(0, 1, 2)),
+    splatlabel=SplatLabelSettings(preset="small", seeds=(0, 1, 2), keep_probabilities=True),
     semantics=SemanticsSpec(source="segmenter", model=CITYSCAPES_MODEL),
     ablation_scenes=len(REAL_SEQUENCES),
     note=("The seven real SemanticKITTI sequences of the shared sample (00, 01, 03, 04, 06, 07, "
@@ -171,7 +173,7 @@ ABLATIONS: tuple[AblationVariant, ...] = (
 )
 
 
-# What "the method works" means on scenes with exact ground truth (issue 9), on suite means.
+# What "the method works" means on scenes with exact ground truth, on suite means.
 TARGETS = SyntheticTargets(augrc_ratio_max=0.8, miou_gain_min=6.0, trail_fraction_max=0.05)
 
 # What "SplatLabel wins on real data" means, on means over the sequences: clearly better than

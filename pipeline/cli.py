@@ -136,6 +136,7 @@ SHORT_FLAGS: tuple[tuple[str, tuple[ShortFlag, ...]], ...] = (
         ShortFlag("--no-geometry-filter", "extract.geometry_filter", const=False),
         ShortFlag("--no-view-check", "extract.view_check.enabled", const=False),
         ShortFlag("--no-completion", "extract.completion.enabled", const=False),
+        ShortFlag("--no-view-fusion", "extract.fusion.enabled", const=False),
         ShortFlag("--occupancy-geometry", "extract.occupancy.geometry",
                   choices=occupancy_geometries),
         ShortFlag("--no-evaluate", "evaluate", const=False))),

@@ -182,8 +182,10 @@ def views_enabled(cfg: JobConfig) -> bool:
     """Whether the job runs the per-chunk `views` stage: the view check and the geometric
     completion of unseen points only concern point labels, so it is needed when point labels
     are written and either is on."""
-    return ("points" in cfg.outputs.kinds
-            and (cfg.extract.view_check.enabled or cfg.extract.completion.enabled))
+    extract = cfg.extract
+    return ("points" in cfg.outputs.kinds and (extract.view_check.enabled
+                                               or extract.completion.enabled
+                                               or extract.fusion.enabled))
 
 
 def transients_enabled(cfg: JobConfig) -> bool:
@@ -220,7 +222,7 @@ def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
         # the views vote with the voting settings through the training cameras, and fit the
         # completion of the points they never saw
         "views": lambda: {"voting": cfg.extract.view_check.voting, "cams": cfg.train.data.cams,
-                          **completion_settings(cfg)},
+                          **completion_settings(cfg), **fusion_settings(cfg)},
         # the count reads the kept returns (stride) and the sweeps' free space, nothing else
         "transients": lambda: {"stride": cfg.extract.carry.stride,
                                "free_space": cfg.extract.carry.free_space},
@@ -238,6 +240,13 @@ def completion_settings(cfg: JobConfig) -> dict[str, Any]:
     """The completion settings when it is on (nothing otherwise)."""
     completion = cfg.extract.completion
     return {"completion": completion} if completion.enabled else {}
+
+
+def fusion_settings(cfg: JobConfig) -> dict[str, Any]:
+    """How many of the views' classes the views unit stores per point, when fusion is on (the
+    fusion's weight only enters extraction)."""
+    fusion = cfg.extract.fusion
+    return {"fusion_top_k": fusion.top_k} if fusion.enabled else {}
 
 
 def semantics_files(sem: SemanticsConfig) -> dict[str, str]:

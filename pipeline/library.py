@@ -44,6 +44,9 @@ GAUSSIANS_FILE = "gaussians.parquet"  # train: the chunk's Gaussians (splatlabel
 VIEWS_FILE = "view_labels.npz"  # views: per frame (key: its position) the views' class per point
 COMPLETION_LABELS_FILE = "completion_labels.npz"  # views: per frame the geometry's class per
 COMPLETION_PROBABILITY_FILE = "completion_probability.npz"  # point, and its probability
+VIEW_CLASSES_FILE = "view_top_classes.npz"  # views, with fusion on: per frame each point's
+VIEW_PROBS_FILE = "view_top_probs.npz"  # top classes of the views' posterior, and their
+# probabilities ([N, top_k]; splatlabel.extract.view_posteriors)
 VIEW_LABEL_DTYPE = np.int16  # stored class indices and -1 (unseen): a quarter of int64's bytes
 TRANSIENTS_FILE = "transients.npz"  # transients: per frame (key: its position) the sweeps that
 # saw through each kept return (splatlabel.extract.transient_counts)
@@ -281,6 +284,7 @@ class FrameArrays:
     what: str  # the arrays in errors, e.g. "view labels"
     archive: str  # the file in errors, e.g. "view-label" ("not a view-label archive")
     length: str  # what fixes an array's length, "{}" = that length: "its scan has {} points"
+    columns: int | None = None  # values per point ([length, columns]); None = one ([length])
 
 
 VIEW_LABELS = FrameArrays(VIEW_LABEL_DTYPE, "view labels", "view-label", "its scan has {} points")
@@ -290,6 +294,14 @@ COMPLETION_LABELS = FrameArrays(np.int16, "completion labels", "completion-label
                                 "its scan has {} points")
 COMPLETION_PROBABILITY = FrameArrays(np.float16, "completion probabilities",
                                      "completion-probability", "its scan has {} points")
+
+
+def view_top_arrays(top_k: int) -> tuple[FrameArrays, FrameArrays]:
+    """The kinds of the views' top classes and their probabilities, `top_k` per point."""
+    return (FrameArrays(VIEW_LABEL_DTYPE, "view top classes", "view-top-class",
+                        "its scan has {} points", top_k),
+            FrameArrays(np.float16, "view top probabilities", "view-top-probability",
+                        "its scan has {} points", top_k))
 
 
 def write_frame_arrays(path: Path, arrays: Mapping[int, np.ndarray], kind: FrameArrays) -> None:
@@ -327,7 +339,7 @@ def read_frame_arrays(path: Path, where: str, kind: FrameArrays,
                 raise DataError(where, f"no {kind.what} of frame {frame} "
                                        f"({len(stored.files)} frames stored)")
             values = stored[str(frame)]
-            if values.shape != (length,):
+            if values.shape != ((length,) if kind.columns is None else (length, kind.columns)):
                 raise DataError(where, f"{kind.what} of frame {frame} have shape "
                                        f"{values.shape}; {kind.length.format(length)}")
             out[frame] = values
@@ -350,25 +362,34 @@ def read_view_labels(path: Path, where: str, jobs: list) -> list:
 
 def views_stage(ctx: StageContext, inputs: dict) -> dict[str, Any]:
     """The camera views' class of every point of the chunk's frames (splatlabel.extract.
-    view_labels), voted once per chunk: the voxel map spans all its frames, so computing it per
-    extract batch would repeat the same pass. It votes with the soft labels the chunk was trained on
-    (its precompute output, which holds the training cameras only)."""
-    from splatlabel.extract import view_labels
+    view_posteriors), voted once per chunk: the voxel map spans all its frames, so computing it
+    per extract batch would repeat the same pass. It votes with the soft labels the chunk was
+    trained on (its precompute output, which holds the training cameras only). With fusion on
+    it also stores each point's top classes of the views' posterior."""
+    from splatlabel.extract import view_posteriors
 
     seq = open_run_sequence(ctx)
     frames = range(ctx.params["start"], ctx.params["stop"])
     (precomputed,) = inputs.values()
-    labels = view_labels(seq, precomputed_semantics(ctx, precomputed), frames, list(frames),
-                         extract_config(ctx).view_check.voting,
-                         cams=tuple(train_preset(ctx).data.cams))
+    config = extract_config(ctx)
+    posteriors = view_posteriors(seq, precomputed_semantics(ctx, precomputed), frames,
+                                 list(frames), config.view_check.voting,
+                                 cams=tuple(train_preset(ctx).data.cams),
+                                 top_k=config.fusion.top_k)
+    labels = {i: posterior.labels for i, posterior in posteriors.items()}
     base = unit_dir(ctx.seq, "views", ctx.unit)
     write_view_labels(ctx.output(f"{base}/{VIEWS_FILE}"), labels)
+    if config.fusion.enabled:
+        classes_kind, probs_kind = view_top_arrays(config.fusion.top_k)
+        write_frame_arrays(ctx.output(f"{base}/{VIEW_CLASSES_FILE}"),
+                           {i: p.classes for i, p in posteriors.items()}, classes_kind)
+        write_frame_arrays(ctx.output(f"{base}/{VIEW_PROBS_FILE}"),
+                           {i: p.probs for i, p in posteriors.items()}, probs_kind)
     seen = sum(int(np.count_nonzero(v >= 0)) for v in labels.values())
     total = sum(v.size for v in labels.values())
     meta = {"frames": len(frames), "seen_fraction": seen / total if total else 0.0}
-    config = extract_config(ctx).completion
-    if config.enabled:
-        meta["completed"] = write_completion(ctx, base, seq, labels, config)
+    if config.completion.enabled:
+        meta["completed"] = write_completion(ctx, base, seq, labels, config.completion)
     return meta
 
 
@@ -427,14 +448,36 @@ def stored_transients(ctx: StageContext, inputs: dict, index: int,
 
 def with_view_labels(ctx: StageContext, jobs: list, inputs: dict) -> list:
     """The jobs with their points' class voted by the camera views of the first chunk holding
-    them, and the geometry's class of each point, as that chunk's views unit stored them."""
+    them, the views' top classes where fusion is on, and the geometry's class of each point, as
+    that chunk's views unit stored them."""
     info = ctx.params["chunks"][0]
     manifest = inputs[f"views/{info['index']:03d}"]
     rel = next(r for r in manifest.files if r.endswith(VIEWS_FILE))
     jobs = read_view_labels(ctx.fetch(rel), ctx.store.full(rel), jobs)
+    if extract_config(ctx).fusion.enabled:
+        jobs = with_view_posteriors(ctx, manifest, jobs)
     if not manifest.meta.get("completed"):
         return jobs
     return with_completion(ctx, manifest, jobs)
+
+
+def with_view_posteriors(ctx: StageContext, manifest, jobs: list) -> list:
+    """The jobs with the views' top classes their views unit stored (fusion on)."""
+    from splatlabel.extract import ViewPosterior
+
+    lengths = {job.index: len(job.points) for job in jobs}
+    arrays = []
+    for name, kind in zip((VIEW_CLASSES_FILE, VIEW_PROBS_FILE),
+                          view_top_arrays(extract_config(ctx).fusion.top_k), strict=True):
+        rel = next((r for r in manifest.files if r.endswith(name)), None)
+        if rel is None:
+            raise DataError(ctx.store.full(unit_dir(manifest.seq, manifest.stage, manifest.unit)),
+                            f"the views unit holds no {name}; it was written with fusion off")
+        arrays.append(read_frame_arrays(ctx.fetch(rel), ctx.store.full(rel), kind, lengths))
+    classes, probs = arrays
+    return [dataclasses.replace(job, view_posterior=ViewPosterior(
+        classes[job.index].astype(np.int64), probs[job.index].astype(np.float32)))
+        for job in jobs]
 
 
 def with_completion(ctx: StageContext, manifest, jobs: list) -> list:

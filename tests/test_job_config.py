@@ -126,15 +126,30 @@ def test_views_hash_follows_the_voting_settings_and_the_training_cameras():
     assert stage_config_hash(wide, "train") == before["train"]
 
 
-def test_views_stage_runs_for_the_view_check_or_the_completion_of_point_labels():
+def test_views_stage_runs_for_the_view_check_the_fusion_or_the_completion_of_point_labels():
     from pipeline.config import views_enabled
 
     assert views_enabled(job())
     assert views_enabled(job({"extract.view_check.enabled": False}))  # completion reads it
     assert views_enabled(job({"extract.completion.enabled": False}))
+    assert views_enabled(job({"extract.view_check.enabled": False,
+                              "extract.completion.enabled": False}))  # the fusion reads it
     assert not views_enabled(job({"extract.view_check.enabled": False,
-                                  "extract.completion.enabled": False}))
+                                  "extract.completion.enabled": False,
+                                  "extract.fusion.enabled": False}))
     assert not views_enabled(job({"outputs.kinds": ("occupancy",)}))
+
+
+def test_fusion_stores_its_top_classes_in_the_views_unit_and_weighs_them_in_extraction():
+    base = {stage: stage_config_hash(job(), stage) for stage in ("train", "views", "extract")}
+    off = job({"extract.fusion.enabled": False})
+    assert extracted(off).fusion.enabled is False
+    assert stage_config_hash(off, "views") != base["views"]  # no top classes stored
+    assert stage_config_hash(job({"extract.fusion.top_k": 2}), "views") != base["views"]
+    weighted = job({"extract.fusion.gaussian_weight": 0.7})
+    assert stage_config_hash(weighted, "views") == base["views"]  # the weight: extraction only
+    assert stage_config_hash(weighted, "extract") != base["extract"]
+    assert stage_config_hash(weighted, "train") == base["train"]
 
 
 def test_completion_switch_reaches_extraction_and_the_views_hash():

@@ -187,7 +187,8 @@ NO_TRANSIENTS = ("transients", "views", ("train/000", "views/000"),
 
 
 @pytest.mark.parametrize("extract, expected", [
-    ({"extract.view_check.enabled": False, "extract.completion.enabled": False}, NO_VIEWS),
+    ({"extract.view_check.enabled": False, "extract.completion.enabled": False,
+      "extract.fusion.enabled": False}, NO_VIEWS),
     ({"outputs.kinds": ("occupancy",)}, NO_VIEWS),
     ({"extract.occupancy.geometry": "gaussians"}, NO_TRANSIENTS),
     ({"outputs.kinds": ("points",)}, NO_TRANSIENTS)])
@@ -556,6 +557,9 @@ def test_views_unit_stores_the_chunk_vote_that_extract_reads(synthetic_urban, tm
     for job_ in jobs:
         assert job_.view_labels.dtype == np.int64
         assert np.array_equal(job_.view_labels, expected[job_.index])
+        # the views' top classes the fusion reads start with the same label
+        assert np.array_equal(job_.view_posterior.labels, job_.view_labels)
+        assert job_.view_posterior.classes.shape == (len(job_.points), cfg.extract.fusion.top_k)
         # the geometry's class of every point, for those no view saw
         assert job_.completion.labels.shape == job_.view_labels.shape
         assert (job_.completion.labels >= 0).all()

@@ -206,7 +206,14 @@ def test_real_data_targets():
     assert verdict("mIoU-19(camera) ≥ 2D") is True  # 19 >= the 2D input's own 17
     assert verdict("mIoU-19(camera) ≥ voting") is True  # 19 >= 15 + 3
     assert verdict("AUGRC(all) ≤ views+completion") is True  # 33 <= 34.5 − 1
-    assert verdict("mIoU-19(camera) ≥ views+completion") is False  # 19 < 18.5 + 1
+    # judged on the mean over the three seeds (19, 20, 20: 19.67 >= 18.5 + 1), though the first
+    # seed alone (19) is not
+    assert verdict("mIoU-19(camera) ≥ views+completion") is True
+    first_seed_only = quality.real_target_checks(
+        [quality.SceneResult(KITTI_REAL.scenes[0], Path("."), 0.0, runs=[
+            r for r in scene.runs if r.role != "seed"])], [], variance)
+    assert next(c["met"] for c in first_seed_only
+                if c["target"].startswith("mIoU-19(camera) ≥ views+completion")) is False
     assert verdict("no sequence") is True
     assert verdict("soft") is True  # AUGRC: hard is 1.0 worse, beyond the seed std 0.5
     table = quality.mean_table([scene])

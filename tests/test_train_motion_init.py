@@ -1,4 +1,4 @@
-"""Motion-aware LiDAR initialisation (splatlabel.train.motion, issue 5) on a hand-made scene.
+"""Motion-aware LiDAR initialisation (splatlabel.train.motion) on a hand-made scene.
 
 A static LiDAR 1.7 m above a ground plane, with a wall behind, scans 16 frames (0.1 s apart) while
 a 4 x 2 x 1.5 m box drives past at 10 m/s along x: the detector must find the box's points (and

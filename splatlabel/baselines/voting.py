@@ -131,8 +131,8 @@ def collect_votes(seq, source, vmap: VoxelMap, frames: list[int], cfg: VotingCon
             add_view_votes(vmap, view, world_to_cam, depth, cfg)
 
 
-def voxel_posterior(vmap: VoxelMap, cfg: VotingConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Class index int64 [V] (-1 = never seen) and confidence float32 [V] (NaN = never seen)."""
+def voxel_probabilities(vmap: VoxelMap, cfg: VotingConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(bool [V] seen, float64 [S, K] posterior of the S seen voxels, in voxel order)."""
     seen = vmap.views > 0
     logits = vmap.evidence[seen].astype(np.float64)
     if cfg.normalise_by_views:
@@ -140,6 +140,12 @@ def voxel_posterior(vmap: VoxelMap, cfg: VotingConfig) -> tuple[np.ndarray, np.n
     logits -= logits.max(axis=1, keepdims=True)
     probs = np.exp(logits)
     probs /= probs.sum(axis=1, keepdims=True)
+    return seen, probs
+
+
+def voxel_posterior(vmap: VoxelMap, cfg: VotingConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Class index int64 [V] (-1 = never seen) and confidence float32 [V] (NaN = never seen)."""
+    seen, probs = voxel_probabilities(vmap, cfg)
     index = np.full(vmap.keys.size, -1, dtype=np.int64)
     conf = np.full(vmap.keys.size, np.nan, dtype=np.float32)
     index[seen] = probs.argmax(axis=1)

@@ -16,7 +16,7 @@ Rules:
   ``DegradeRule.seed_k`` x the full run's seed std of that metric, and is at least
   ``DegradeRule.floor``. Without a measured spread the floor alone decides.
 * **Soft beats hard labels** when the hard-label variant's mean change for the worse on AUGRC or
-  mIoU@65.3 exceeds the mean seed std of that metric (issue 18's target).
+  mIoU@65.3 exceeds the mean seed std of that metric (a real-data target).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ MIN_SEEDS = 2  # values a seed spread needs (a sample std)
 
 @dataclass(frozen=True)
 class SyntheticTargets:
-    """What "the method works" means on scenes with exact ground truth (issue 9)."""
+    """What "the method works" means on scenes with exact ground truth."""
 
     augrc_ratio_max: float  # SplatLabel AUGRC(all) <= this x voting's
     miou_gain_min: float  # SplatLabel mIoU@65.3 >= voting's + this many points

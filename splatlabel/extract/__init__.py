@@ -26,6 +26,7 @@ from splatlabel.extract.config import (
     with_voxel_size,
 )
 from splatlabel.extract.frames import FrameJob, FrameSummary, extract_frames, frame_jobs
+from splatlabel.extract.fusion import ViewFusionConfig
 from splatlabel.extract.geometry_filter import (
     LidarSupport,
     accumulate_lidar,
@@ -35,7 +36,7 @@ from splatlabel.extract.geometry_filter import (
 )
 from splatlabel.extract.knn import StaticTreeCache
 from splatlabel.extract.occupancy import occupancy_grid
-from splatlabel.extract.points import label_points, normalised_certainty
+from splatlabel.extract.points import PointLabels, label_points, label_scan, normalised_certainty
 from splatlabel.extract.stitch import (
     ChunkPart,
     StitchedStates,
@@ -43,7 +44,7 @@ from splatlabel.extract.stitch import (
     frame_weights,
     merge_states,
 )
-from splatlabel.extract.views import view_labels
+from splatlabel.extract.views import ViewPosterior, view_labels, view_posteriors
 from splatlabel.extract.writers import read_voxels, write_points, write_voxels
 
 __all__ = [
@@ -56,5 +57,6 @@ __all__ = [
     "accumulate_lidar", "build_support", "filter_state", "support_from_scans", "occupancy_grid",
     "label_points", "normalised_certainty", "ChunkPart", "StitchedStates", "chunk_states",
     "frame_weights", "merge_states", "read_voxels", "write_points", "write_voxels",
-    "StaticTreeCache", "ViewCheckConfig", "view_labels",
+    "StaticTreeCache", "ViewCheckConfig", "view_labels", "ViewFusionConfig", "PointLabels",
+    "label_scan", "ViewPosterior", "view_posteriors",
 ]

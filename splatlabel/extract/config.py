@@ -11,6 +11,7 @@ from splatlabel.baselines.voting import VotingConfig
 from splatlabel.data.grid import SSC_GRID, VoxelGrid
 from splatlabel.errors import ConfigError
 from splatlabel.extract.completion import CompletionConfig
+from splatlabel.extract.fusion import ViewFusionConfig
 from splatlabel.geometry.free_space import FreeSpaceConfig
 
 
@@ -116,6 +117,8 @@ class ExtractConfig:
     carry: CarryConfig = field(default_factory=CarryConfig)  # LiDAR kept across the chunk's frames
     stitch: StitchConfig = field(default_factory=StitchConfig)  # chunk-overlap settings
     view_check: ViewCheckConfig = field(default_factory=ViewCheckConfig)  # 2D cross-check
+    fusion: ViewFusionConfig = field(default_factory=ViewFusionConfig)  # the views' posterior
+    # fused with the Gaussians' vote where a view saw the point (`splatlabel.extract.fusion`)
     completion: CompletionConfig = field(default_factory=CompletionConfig)  # geometry labels
     # of the points no camera view saw (`splatlabel.extract.completion`)
     write_parquet: bool = True  # also write Parquet tables beside the SemanticKITTI files
@@ -165,6 +168,11 @@ def validate(config: ExtractConfig) -> None:
             or done.neighbours < 3 or done.steps < 1 or not 0 <= done.ground_percentile <= 100 \
             or not 0 < done.confidence_scale <= 1:
         raise ConfigError(f"invalid completion settings {done}")
+    fusion = config.fusion
+    if not 0.0 <= fusion.gaussian_weight <= 1.0 or fusion.top_k < 1 \
+            or not 0.0 < fusion.min_probability < 1.0:
+        raise ConfigError(f"fusion.gaussian_weight must lie in [0, 1], fusion.top_k be >= 1 and "
+                          f"fusion.min_probability lie in (0, 1), got {fusion}")
     if config.stitch.mode not in ("central", "blend"):
         raise ConfigError(f"stitch.mode must be 'central' or 'blend', got {config.stitch.mode!r}")
 

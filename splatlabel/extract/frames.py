@@ -16,8 +16,9 @@ from splatlabel.extract.config import DEFAULT, ExtractConfig
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.knn import StaticTreeCache
 from splatlabel.extract.occupancy import occupancy_grid
-from splatlabel.extract.points import label_points
+from splatlabel.extract.points import label_scan
 from splatlabel.extract.stitch import StateProvider
+from splatlabel.extract.views import ViewPosterior
 from splatlabel.extract.writers import write_points, write_voxels
 
 
@@ -33,6 +34,8 @@ class FrameJob:
     view_labels: np.ndarray | None = None  # int [N] camera views' class per point, -1 = unseen
     # (`splatlabel.extract.views`); None = no 2D cross-check of the confidence
     completion: Completion | None = None  # geometry labels of the points (used where unseen)
+    view_posterior: ViewPosterior | None = None  # the views' top classes per point, fused
+    # with the Gaussians' vote where a view saw it (None = no fusion)
 
 
 @dataclass(frozen=True)
@@ -83,9 +86,11 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
         started = time.perf_counter()
         num, mean_conf, low = 0, float("nan"), float("nan")
         if points:
-            raw, confidence, probs = label_points(state, job.points, job.pose, config, support,
-                                                  cache, job.view_labels, job.completion)
-            write_points(out_dir, job.frame_id, raw, confidence, probs, config.write_parquet)
+            labels = label_scan(state, job.points, job.pose, config, support, cache,
+                                job.view_labels, job.completion, job.view_posterior)
+            raw, confidence = labels.raw, labels.confidence
+            write_points(out_dir, job.frame_id, raw, confidence, labels.probs,
+                         config.write_parquet, labels.gaussian_probs)
             num = int(raw.size)
             if np.isfinite(confidence).any():
                 mean_conf = float(np.nanmean(confidence))

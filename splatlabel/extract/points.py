@@ -30,6 +30,10 @@ Confidence bands (what the evaluator ranks by):
   looked (behind the start of the drive, beside it); the one nearest Gaussian is often a faint
   moving one or a car beside the unseen road.
 
+Where a camera view saw the point and fusion is on (`ExtractConfig.fusion`), label and confidence
+come from the product of the Gaussians' vote and the views' posterior instead
+(`splatlabel.extract.fusion`); where none saw it, the geometric completion may take over.
+
 With no Gaussian at all the points get raw id 0 and confidence NaN ("not labelled").
 
 `extract_frames` passes a `StaticTreeCache` so the frames of a batch share the static Gaussians'
@@ -40,12 +44,14 @@ choice up to `static_tolerance`, 1 mm by default).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from splatlabel.classes import index_to_raw
 from splatlabel.extract.completion import Completion
 from splatlabel.extract.config import DEFAULT, ExtractConfig, PointLabelConfig, ViewCheckConfig
+from splatlabel.extract.fusion import fuse_seen
 from splatlabel.extract.gaussians import check_scan, transform_points
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.knn import (
@@ -56,6 +62,7 @@ from splatlabel.extract.knn import (
     near_moving,
     split_indexes,
 )
+from splatlabel.extract.views import ViewPosterior
 from splatlabel.model.state import GaussianFrameState
 
 WHOLE_VOTE = 1.0  # the largest share of a point's vote any group of voters can hold
@@ -277,42 +284,73 @@ def view_check_factor(view_labels: np.ndarray | None, cfg: ViewCheckConfig,
     return lambda labels: np.where(views == labels, 1.0, cfg.disagree_factor).astype(np.float32)
 
 
+@dataclass(frozen=True)
+class PointLabels:
+    """What extraction gives one scan."""
+
+    raw: np.ndarray  # uint32 [N] raw SemanticKITTI ids (0 = not labelled)
+    confidence: np.ndarray  # float32 [N] in [0, 1], NaN = not labelled
+    probs: np.ndarray | None  # float32 [N, K] the final distribution (argmax = the label);
+    # None unless `points.keep_probs`
+    gaussian_probs: np.ndarray | None  # float32 [N, K] the Gaussians' own vote, before the
+    # views' fusion and the completion; None unless `points.keep_probs`
+
+
 def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.ndarray,
                  config: ExtractConfig = DEFAULT, support: LidarSupport | None = None,
                  cache: StaticTreeCache | None = None, view_labels: np.ndarray | None = None,
-                 completion: Completion | None = None
+                 completion: Completion | None = None, view_posterior: ViewPosterior | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(raw ids uint32 [N], confidence float32 [N], probs float32 [N, K] or None unless
+    `config.points.keep_probs`) of a LiDAR scan: :func:`label_scan`'s first three parts."""
+    labels = label_scan(state, points_lidar, pose, config, support, cache, view_labels,
+                        completion, view_posterior)
+    return labels.raw, labels.confidence, labels.probs
+
+
+def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.ndarray,
+               config: ExtractConfig = DEFAULT, support: LidarSupport | None = None,
+               cache: StaticTreeCache | None = None, view_labels: np.ndarray | None = None,
+               completion: Completion | None = None, view_posterior: ViewPosterior | None = None
+               ) -> PointLabels:
     """Label a LiDAR scan from the Gaussians at its time.
 
     state: the chunk's Gaussians at the scan's normalised time; points_lidar: [N, >=3] LiDAR
     coordinates; pose: [4, 4] LiDAR-to-world; support: the chunk's LiDAR support (None = no filter);
     cache: a StaticTreeCache shared by the frames of one chunk (None = one tree per call);
     view_labels: int [N] the camera views' class index of each point, -1 = unseen
-    (`splatlabel.extract.views`; used when `config.view_check.enabled`, None = no cross-check);
+    (`splatlabel.extract.views`; used when `config.view_check.enabled`, None = no cross-check;
+    taken from `view_posterior` when None);
     completion: the geometry's classes of the points (`splatlabel.extract.completion`), taken
     where view_labels says no view saw the point, when `config.completion.enabled`, except
-    where more than `completion.moving_share_max` of the vote comes from moving Gaussians.
-    Returns (raw ids uint32 [N], confidence float32 [N], probs float32 [N, K] or None unless
-    `config.points.keep_probs`).
+    where more than `completion.moving_share_max` of the vote comes from moving Gaussians;
+    view_posterior: the views' top classes of each point, fused with the Gaussians' vote where
+    a view saw it when `config.fusion.enabled` (`splatlabel.extract.fusion`).
     """
     check_scan(points_lidar, pose)
+    if view_labels is None and view_posterior is not None:
+        view_labels = view_posterior.labels
     points_world = transform_points(pose, points_lidar)
     usable = usable_gaussians(state, config, support)
     rows = informative_rows(state, usable, config.min_semantic_certainty)
+    keep = config.points.keep_probs
     if rows.size == 0 or len(points_world) == 0:
-        num_classes = state.sem_probs.shape[1]
-        probs = np.zeros((len(points_world), num_classes), dtype=np.float32)
+        probs = np.zeros((len(points_world), state.sem_probs.shape[1]), dtype=np.float32)
         raw = np.zeros(len(points_world), dtype=np.uint32)
         confidence = np.full(len(points_world), np.nan, dtype=np.float32)
-        return raw, confidence, probs if config.points.keep_probs else None
+        return PointLabels(raw, confidence, probs if keep else None, probs if keep else None)
     completes = completion is not None and view_labels is not None and config.completion.enabled
     # a share never exceeds the whole vote: at that bound no point is kept, nothing to compute
     keeps_moving = completes and config.completion.moving_share_max < WHOLE_VOTE
-    probs, confidence, moving = vote_points(state, rows, points_world, config.points, cache,
-                                            usable if usable.size > rows.size else None,
-                                            view_check_factor(view_labels, config.view_check,
-                                                              len(points_world)),
-                                            with_moving_share=keeps_moving)
+    gaussian, confidence, moving = vote_points(state, rows, points_world, config.points, cache,
+                                               usable if usable.size > rows.size else None,
+                                               view_check_factor(view_labels, config.view_check,
+                                                                 len(points_world)),
+                                               with_moving_share=keeps_moving)
+    probs = gaussian
+    if view_posterior is not None and config.fusion.enabled:
+        probs, confidence = fuse_seen(gaussian, confidence, view_posterior.classes,
+                                      view_posterior.probs, config.fusion)
     index = np.argmax(probs, axis=1)
     if completes:
         # what the 4D model tracks as moving keeps its class: static geometry cannot know it
@@ -320,9 +358,12 @@ def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.n
                                  config.completion.confidence_scale,
                                  keep=moving > config.completion.moving_share_max
                                  if keeps_moving else None)
-        probs[taken] = one_hot_rows(index[taken], completion.probability[taken], probs.shape[1])
+        if keep:
+            probs = probs.copy() if probs is gaussian else probs
+            probs[taken] = one_hot_rows(index[taken], completion.probability[taken],
+                                        probs.shape[1])
     raw = index_to_raw(index).astype(np.uint32)
-    return raw, confidence, probs if config.points.keep_probs else None
+    return PointLabels(raw, confidence, probs if keep else None, gaussian if keep else None)
 
 
 def one_hot_rows(index: np.ndarray, probability: np.ndarray, num_classes: int) -> np.ndarray:

@@ -9,7 +9,9 @@ Per sequence output directory ``DIR`` (``<store>/sequences/<seq>/``):
   ``grid.json`` (origin, voxel_size, dims), in the same C-order layout, so `voxels/` always holds
   what the SSC evaluator expects;
 * Parquet tables of the same data: ``parquet/points/<frame>.parquet`` (columns ``label`` uint32,
-  ``confidence`` float32 and, when kept, ``probs`` fixed-size lists of K float32) and
+  ``confidence`` float32 and, when kept, ``probs`` and ``gaussian_probs``: fixed-size lists of
+  K float32, the final distribution and the Gaussians' own vote before the views' fusion and
+  the completion) and
   ``parquet/<voxel dir>/<frame>.parquet`` (occupied voxels only: ``i, j, k`` uint16, ``label``
   uint16, ``invalid`` bool; grid in the schema metadata).
 """
@@ -39,16 +41,19 @@ def voxel_dir_name(grid: VoxelGrid) -> str:
 
 
 def write_points(out_dir: str | Path, frame_id: str, raw: np.ndarray, confidence: np.ndarray,
-                 probs: np.ndarray | None = None, parquet: bool = True) -> None:
-    """Point labels raw [N] uint32, confidence [N] float32 and optional probs [N, K]."""
+                 probs: np.ndarray | None = None, parquet: bool = True,
+                 gaussian_probs: np.ndarray | None = None) -> None:
+    """Point labels raw [N] uint32, confidence [N] float32 and optional probs [N, K] and
+    gaussian_probs [N, K] (Parquet only)."""
     write_point_predictions(out_dir, frame_id, raw, confidence)
     if not parquet:
         return
     columns = {"label": pa.array(np.asarray(raw, np.uint32)),
                "confidence": pa.array(np.asarray(confidence, np.float32))}
-    if probs is not None:
-        flat = pa.array(np.asarray(probs, np.float32).reshape(-1))
-        columns["probs"] = pa.FixedSizeListArray.from_arrays(flat, probs.shape[1])
+    for name, values in (("probs", probs), ("gaussian_probs", gaussian_probs)):
+        if values is not None:
+            flat = pa.array(np.asarray(values, np.float32).reshape(-1))
+            columns[name] = pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
     _write_table(Path(out_dir) / PARQUET_DIR / "points" / f"{frame_id}.parquet", pa.table(columns))
 
 

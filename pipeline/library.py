@@ -465,32 +465,36 @@ def with_view_posteriors(ctx: StageContext, manifest, jobs: list) -> list:
     """The jobs with the views' top classes their views unit stored (fusion on)."""
     from splatlabel.extract import ViewPosterior
 
-    lengths = {job.index: len(job.points) for job in jobs}
-    arrays = []
-    for name, kind in zip((VIEW_CLASSES_FILE, VIEW_PROBS_FILE),
-                          view_top_arrays(extract_config(ctx).fusion.top_k), strict=True):
-        rel = next((r for r in manifest.files if r.endswith(name)), None)
-        if rel is None:
-            raise DataError(ctx.store.full(unit_dir(manifest.seq, manifest.stage, manifest.unit)),
-                            f"the views unit holds no {name}; it was written with fusion off")
-        arrays.append(read_frame_arrays(ctx.fetch(rel), ctx.store.full(rel), kind, lengths))
-    classes, probs = arrays
+    classes_kind, probs_kind = view_top_arrays(extract_config(ctx).fusion.top_k)
+    classes, probs = unit_frame_arrays(ctx, manifest, jobs, ((VIEW_CLASSES_FILE, classes_kind),
+                                                             (VIEW_PROBS_FILE, probs_kind)))
     return [dataclasses.replace(job, view_posterior=ViewPosterior(
         classes[job.index].astype(np.int64), probs[job.index].astype(np.float32)))
         for job in jobs]
+
+
+def unit_frame_arrays(ctx: StageContext, manifest, jobs: list, files) -> list[dict]:
+    """For each (file name, FrameArrays kind) of `files`: that file of the unit `manifest`,
+    frame -> array for the jobs' frames; a DataError naming the unit when it holds no such
+    file."""
+    lengths = {job.index: len(job.points) for job in jobs}
+    arrays = []
+    for name, kind in files:
+        rel = next((r for r in manifest.files if r.endswith(name)), None)
+        if rel is None:
+            raise DataError(ctx.store.full(unit_dir(manifest.seq, manifest.stage, manifest.unit)),
+                            f"the {manifest.stage} unit holds no {name}")
+        arrays.append(read_frame_arrays(ctx.fetch(rel), ctx.store.full(rel), kind, lengths))
+    return arrays
 
 
 def with_completion(ctx: StageContext, manifest, jobs: list) -> list:
     """The jobs with the completion a views unit stored for their frames."""
     from splatlabel.extract.completion import Completion
 
-    lengths = {job.index: len(job.points) for job in jobs}
-    arrays = []
-    for name, kind in ((COMPLETION_LABELS_FILE, COMPLETION_LABELS),
-                       (COMPLETION_PROBABILITY_FILE, COMPLETION_PROBABILITY)):
-        rel = next(r for r in manifest.files if r.endswith(name))
-        arrays.append(read_frame_arrays(ctx.fetch(rel), ctx.store.full(rel), kind, lengths))
-    labels, probability = arrays
+    labels, probability = unit_frame_arrays(
+        ctx, manifest, jobs, ((COMPLETION_LABELS_FILE, COMPLETION_LABELS),
+                              (COMPLETION_PROBABILITY_FILE, COMPLETION_PROBABILITY)))
     return [dataclasses.replace(job, completion=Completion(
         labels[job.index], probability[job.index].astype(np.float32))) for job in jobs]
 

@@ -33,7 +33,7 @@ lint: setup
 clean:
 	rm -rf runs .pytest-tmp .pytest_cache
 
-# The GPU lane (issue 21): one prepared check of the CUDA path, a CPU dry run where CUDA is absent
+# The GPU lane: one prepared check of the CUDA path, a CPU dry run where CUDA is absent
 # (benchmarks/gpu_check.py). On the device machine, which has no .venv: make gpu-check PY=python3
 .PHONY: gpu-check
 gpu-check:

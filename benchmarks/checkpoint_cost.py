@@ -25,9 +25,10 @@ from suites import shared_data_dir
 
 from pipeline.bench_scale import start_moto
 from pipeline.config import tiny_job
-from pipeline.dag import run_job
+from pipeline.job import run_job
 from pipeline.library import STAGES
 from pipeline.stages import StageSpec
+from splatlabel.train.config import get_preset
 
 SHARED = shared_data_dir() / "semantickitti-mini"  # $SPLATLABEL_SHARED_DATA or ../shared/data
 TRAIN_STAGES = ("split", "precompute", "train")  # what a checkpoint needs; labelling left out
@@ -37,7 +38,7 @@ def train_once(sequence: Path, store: str, args: argparse.Namespace) -> dict:
     """One checkpointed training of the sequence's first chunk into `store`: the train
     manifest's phases (checkpoint bytes, copy seconds, steps)."""
     cfg = tiny_job(str(sequence), store, {
-        "preset": args.preset, "train.optim.steps": args.steps,
+        "train": get_preset(args.preset), "train.optim.steps": args.steps,
         "train.checkpoint_every": args.every, "checkpoints.upload_every_s": 0.0,
         "chunking.length_s": args.chunk_length, "outputs.kinds": ("points",),
         "extract.view_check.enabled": False, "extract.completion.enabled": False,

@@ -35,13 +35,15 @@ import numpy as np
 import pyarrow.parquet as pq
 from suites import KITTI_REAL, shared_data_dir
 
-from pipeline.library import (
-    COMPLETION_LABELS,
+from pipeline.files import (
     COMPLETION_LABELS_FILE,
-    COMPLETION_PROBABILITY,
     COMPLETION_PROBABILITY_FILE,
     VIEW_CLASSES_FILE,
     VIEW_PROBS_FILE,
+)
+from pipeline.frame_arrays import (
+    COMPLETION_LABELS,
+    COMPLETION_PROBABILITY,
     read_frame_arrays,
     view_top_arrays,
 )

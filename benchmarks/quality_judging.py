@@ -71,7 +71,7 @@ def ablation_results(scenes: list[SceneResult], variance: Variance | None = None
 
 
 def target_checks(scenes: list[SceneResult], ablations: list[dict]) -> list[dict]:
-    """Issue 9's targets (as report.json stores them)."""
+    """The synthetic targets (as report.json stores them)."""
     judged = verdicts.variant_verdicts(ablations, DEGRADE_RULE)
     checks = verdicts.synthetic_target_checks(scene_runs(scenes), judged, ablations, TARGETS)
     return [check_json(c) for c in checks]

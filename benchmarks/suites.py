@@ -106,8 +106,16 @@ class AblationVariant:
     retrains: bool = True  # False: only extraction changes; the full run's trained store is reused
 
 
-ORACLE_NOTE = ("2D soft labels: the oracle source (ground truth + `realistic` noise), the same for "
-               "every labeller. These are **not SAM 3 numbers**.")
+def oracle_note(noise: str) -> str:
+    """The report's line on an oracle suite's 2D source."""
+    return (f"2D soft labels: the oracle source (ground truth + `{noise}` noise), the same for "
+            "every labeller. These are **not SAM 3 numbers**.")
+
+
+ORACLE_NOTE = oracle_note("realistic")
+# The standard suite's 2D errors follow the real segmenter's statistics (persistent per surface,
+# its confusions and missing classes), so that a synthetic win predicts a real one.
+CALIBRATED_NOISE = "kitti-calibrated"
 
 SMOKE = Suite(
     name="smoke",
@@ -124,7 +132,8 @@ STANDARD = Suite(
     scenes=(SceneSpec("urban", seed=0, frames=40), SceneSpec("highway", seed=1, frames=40),
             SceneSpec("crowded", seed=2, frames=40)),
     splatlabel=SplatLabelSettings(preset="small", seeds=(0, 1, 2)),
-    note="Synthetic scenes with exact ground truth. " + ORACLE_NOTE,
+    semantics=SemanticsSpec(oracle_noise=CALIBRATED_NOISE),
+    note="Synthetic scenes with exact ground truth. " + oracle_note(CALIBRATED_NOISE),
 )
 
 KITTI_MINI = Suite(

@@ -1,5 +1,5 @@
 """Ray orchestration of SplatLabel: stage DAG, shared store, manifests, resume, progress metrics.
 
-The only package that imports ray (lazily, in `dag`, `cluster`, `progress` and `bench`); see
-docs/PIPELINE.md.
+The only package that imports ray (lazily, in `executors`, `cluster`, `progress`, `stages` and
+the benchmarks); see docs/PIPELINE.md.
 """

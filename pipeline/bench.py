@@ -37,7 +37,7 @@ def job(seq: str, store: Path, iterations: int | None, num_cpus: int) -> JobConf
 
 
 def timed(cfg: JobConfig, executor: str) -> tuple[float, object]:
-    from .dag import run_job
+    from .job import run_job
 
     start = time.perf_counter()
     report = run_job(cfg, executor=executor, stream=io.StringIO())
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from splatlabel.data.synthetic import generate_sequence
 
-    from .dag import connect_ray
+    from .job import connect_ray
 
     root = Path(tempfile.mkdtemp(prefix="splatlabel-bench-"))
     seq = str(generate_sequence(root / "input", preset="urban", seed=0, frames=args.frames))

@@ -44,8 +44,19 @@ import numpy as np
 from splatlabel.data.chunks import ChunkConfig
 
 from .config import JobConfig, build_job
+from .files import (
+    COMPLETION_LABELS_FILE,
+    COMPLETION_PROBABILITY_FILE,
+    EVAL_OCCUPANCY_FILE,
+    EVAL_POINTS_FILE,
+    GAUSSIANS_FILE,
+    SEMANTICS_FILE,
+    TRANSIENTS_FILE,
+    VIEWS_FILE,
+)
 from .stages import StageContext, StageSpec
-from .store import sequence_layout, unit_dir
+from .store import sequence_layout
+from .units import unit_dir
 
 FRAME_RATE_HZ = 10.0  # KITTI's LiDAR rate: frame times of the simulated sequence
 FRAME_FILES = {  # labelling units, per frame (sequences/<seq>/...): bytes on the KITTI sample
@@ -53,12 +64,12 @@ FRAME_FILES = {  # labelling units, per frame (sequences/<seq>/...): bytes on th
     "voxels/{}.label": 4_194_304, "voxels/{}.invalid": 262_144,
     "parquet/points/{}.parquet": 409_267, "parquet/voxels/{}.parquet": 36_583}
 UNIT_FILES = {  # stage -> (file in the unit's directory, bytes, bytes are per frame of the chunk)
-    "precompute": (("semantics.parquet", 1_367_031, True),),
-    "train": (("gaussians.parquet", 3_568_040, False),),
-    "views": (("view_labels.npz", 3_221, True), ("completion_labels.npz", 15_135, True),
-              ("completion_probability.npz", 126_900, True)),
-    "transients": (("transients.npz", 3_092, True),),
-    "evaluate": (("points.json", 34_188, False), ("occupancy.json", 2_496, False)),
+    "precompute": ((SEMANTICS_FILE, 1_367_031, True),),
+    "train": ((GAUSSIANS_FILE, 3_568_040, False),),
+    "views": ((VIEWS_FILE, 3_221, True), (COMPLETION_LABELS_FILE, 15_135, True),
+              (COMPLETION_PROBABILITY_FILE, 126_900, True)),
+    "transients": ((TRANSIENTS_FILE, 3_092, True),),
+    "evaluate": ((EVAL_POINTS_FILE, 34_188, False), (EVAL_OCCUPANCY_FILE, 2_496, False)),
 }
 PICTURE_FILES = {"bev_a.png": 101_233, "bev_b.png": 111_769, "bev_c.png": 126_899,  # pictures
                  "occupancy.png": 303_248, "risk_coverage.png": 86_545, "index.json": 282}
@@ -85,7 +96,7 @@ def noop_split(ctx: StageContext) -> dict[str, Any]:
     """The real split's meta (chunk table, frame holders) from the sequence's times."""
     from splatlabel.data.chunks import split_chunks
 
-    from .library import frame_holders
+    from .plan import frame_holders
 
     times = np.loadtxt(ctx.sequence_dir() / "times.txt", ndmin=1)
     chunks = split_chunks(times, ctx.config.chunking.length_s, ctx.config.chunking.overlap_frames)
@@ -210,10 +221,10 @@ class DispatchClock:
     RayExecutor.submit while the job runs)."""
 
     def __init__(self):
-        from . import dag
+        from .executors import RayExecutor
 
-        self.dag, self.count, self.first = dag, 0, None
-        self.original = dag.RayExecutor.submit
+        self.patched, self.count, self.first = RayExecutor, 0, None
+        self.original = RayExecutor.submit
         clock = self
 
         def submit(executor, *args, **kwargs):
@@ -221,15 +232,15 @@ class DispatchClock:
             clock.first = clock.first or time.perf_counter()
             return clock.original(executor, *args, **kwargs)
 
-        dag.RayExecutor.submit = submit
+        RayExecutor.submit = submit
 
     def close(self) -> None:
-        self.dag.RayExecutor.submit = self.original
+        self.patched.submit = self.original
 
 
 def run_job_measured(cfg: JobConfig, stages: dict[str, StageSpec]) -> dict[str, Any]:
     """The job on the connected Ray: wall, driver CPU, first dispatch, peak RSS, outcomes."""
-    from .dag import run_job
+    from .job import run_job
 
     clock, rss = DispatchClock(), RssSampler()
     start = time.perf_counter()
@@ -293,7 +304,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 def measure(args: argparse.Namespace) -> dict[str, Any]:
     import ray
 
-    from .dag import connect_ray
+    from .job import connect_ray
 
     root = Path(args.root or tempfile.mkdtemp(prefix="splatlabel-scale-"))
     overlap = ChunkConfig.overlap_frames  # the default overlap the job uses

@@ -16,23 +16,33 @@ its file is complete (a PUT on S3 is atomic, a local store renames a temporary f
 checks the downloaded file's size and sha256 against it, so a half-written checkpoint is never
 resumed; the older file is deleted after the pointer has moved on. A retry resumes from the
 store's checkpoint when it is newer than its own node's (`restore_latest`); the unit's
-checkpoints are deleted once it is committed (`clear_unit_checkpoints`).
+checkpoints are deleted once it is committed (`clear_unit_checkpoints`). The train stage trains
+through `checkpointed_training`, which ties these together.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from splatlabel.errors import DataError
 
-from .stages import hash_local
-from .store import Store, unit_dir
+from .config import stable_hash, stage_config_hash
+from .stages import StageContext, cache_dir, hash_local
+from .store import Store
+from .units import unit_file
+
+if TYPE_CHECKING:
+    from splatlabel.model import GaussianModel
+    from splatlabel.train import ChunkData, TrainConfig
+    from splatlabel.train.trainer import PhaseClock
 
 CHECKPOINT_DIR = "_checkpoint"  # under the train unit's store directory
 POINTER_NAME = "latest.json"  # names the newest complete checkpoint of a key
@@ -40,6 +50,8 @@ LOCAL_STEP_NAME = "checkpoint.step"  # beside the node-local checkpoint.pt: the 
 SNAPSHOT_PREFIX = "upload-"  # a hard link of the checkpoint being copied: the trainer replaces
 # checkpoint.pt while the copy runs, the link keeps the bytes of the step being copied
 KEY_CHARS = 16  # hex characters of the settings key in store paths
+LOCAL_CACHE = "ckpt"  # folder of this node's cache holding the node-local checkpoint directories
+TRAIN_STAGE = "train"  # the stage whose units write checkpoints
 STORE_SOURCE, NODE_SOURCE = "store", "node"  # where a resumed training's checkpoint came from
 
 
@@ -109,7 +121,7 @@ class CheckpointStore:
 
 def unit_checkpoints(seq: str, unit: str) -> str:
     """The store directory of a train unit's checkpoints."""
-    return f"{unit_dir(seq, 'train', unit)}/{CHECKPOINT_DIR}"
+    return unit_file(seq, TRAIN_STAGE, unit, CHECKPOINT_DIR)
 
 
 def clear_unit_checkpoints(store: Store, seq: str, unit: str) -> None:
@@ -201,3 +213,54 @@ class CheckpointUploader:
         copied = {"checkpoint_uploads": len(self.seconds), "checkpoint_bytes": self.size,
                   "checkpoint_upload_s": self.seconds}
         return copied | ({"checkpoint_upload_errors": self.errors} if self.errors else {})
+
+
+def checkpoint_key(ctx: StageContext, inputs_digest: str) -> str:
+    """What a chunk's training checkpoints belong to, its settings and inputs: a checkpoint of
+    other soft labels or settings is never resumed."""
+    return stable_hash([ctx.store.uri, ctx.seq, ctx.unit,
+                        stage_config_hash(ctx.config, TRAIN_STAGE), inputs_digest])
+
+
+def checkpoint_dir(key: str) -> Path:
+    """A node-local directory that outlives the task, so a retry on the same node resumes its
+    training without a download."""
+    return cache_dir(LOCAL_CACHE, key)
+
+
+TrainProgress = Callable[[int, int, dict[str, float]], None]  # (step, total, losses) per log
+
+
+def checkpointed_training(ctx: StageContext, data: ChunkData, config: TrainConfig,
+                          inputs_digest: str, progress: TrainProgress,
+                          clock: PhaseClock) -> tuple[GaussianModel, dict[str, Any]]:
+    """train_chunk with checkpoints every `train.checkpoint_every` steps, copied into the store
+    so that a retry on any node resumes from the newest: (the model, where it resumed from and
+    what was copied, for the manifest's timing)."""
+    from splatlabel.train import train_chunk
+
+    settings = ctx.config.checkpoints
+    key = checkpoint_key(ctx, inputs_digest)
+    local, shared = checkpoint_dir(key), CheckpointStore(ctx.store, ctx.seq, ctx.unit, key)
+    resumed: dict[str, Any] = {}
+    if settings.resume:
+        shared.clear_other_keys()
+        resumed = restore_latest(shared, local)
+    else:
+        shutil.rmtree(local, ignore_errors=True)
+        clear_unit_checkpoints(ctx.store, ctx.seq, ctx.unit)
+    uploader = CheckpointUploader(shared if settings.upload else None, settings.upload_every_s)
+    try:
+        model = train_chunk(data, None, config, progress=progress, checkpoint_dir=local,
+                            clock=clock, on_checkpoint=uploader.offer)
+    finally:
+        copied = uploader.close()
+    shutil.rmtree(local, ignore_errors=True)
+    if resumed:
+        resumed["resumed_from_step"] = config.optim.steps - clock.steps
+    return model, resumed | copied
+
+
+def drop_training_checkpoints(ctx: StageContext) -> None:
+    """A committed train unit's store checkpoints are of no more use (its after_commit)."""
+    clear_unit_checkpoints(ctx.store, ctx.seq, ctx.unit)

@@ -1,152 +1,65 @@
-"""The job's configuration tree: the library's configs composed with the pipeline's own.
+"""Resolving, recording and hashing a job's configuration tree (`JobConfig`, pipeline/job_tree.py).
 
-`JobConfig` holds the library's dataclasses (`ChunkConfig`, `SemanticsConfig`, `TrainConfig`,
-`ExtractConfig`) as they are, so each default is declared once, in the library; the pipeline adds
-only what the library has no notion of (which outputs, batching, checkpoints, cluster, resume).
-`build_job` resolves a job from dotted-path values (a YAML file, the command line); `dump_job`
-writes the resolved tree that `build_job` reads back unchanged. Stage hashes for the manifests:
-`stage_config_hash`.
+`build_job` resolves a job from dotted-path values (a YAML file, tests, benchmarks) over the job
+preset they name (pipeline/presets.py); `dump_job` writes the resolved tree that `build_job` reads
+back unchanged. Stage hashes for the manifests: `stage_config_hash`.
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import functools
 import hashlib
 import json
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from splatlabel.data.chunks import ChunkConfig
 from splatlabel.errors import ConfigError
-from splatlabel.extract.config import DEFAULT as EXTRACT_DEFAULT
-from splatlabel.extract.config import ExtractConfig, with_voxel_size
 from splatlabel.semantics.config import SemanticsConfig
-from splatlabel.semantics.config import validate as validate_semantics
-from splatlabel.train.config import TrainConfig, get_preset
+from splatlabel.train.config import TrainConfig
 from splatlabel.utils.configtree import coerce, flatten, to_plain, with_values
 
-from .settings import (
-    OUTPUT_KINDS,
-    VERIFY_MODES,
-    CheckpointConfig,
-    ClusterConfig,
-    JobOutputConfig,
-    LockConfig,
-    VerifyConfig,
-)
+from .job_tree import DEFAULT_PRESET, JobConfig
+from .presets import DEMO_PRESET, preset_tree
 
-DEFAULT_PRESET = "small"  # the training preset a job starts from: the one the CPU benchmarks
-# measured on the synthetic and the real sequences (benchmarks/README.md)
+# Re-exported (redundant aliases): the tests import these settings from here.
+from .settings import ClusterConfig as ClusterConfig
+from .settings import LockConfig as LockConfig
+from .settings import VerifyConfig as VerifyConfig
+
+PRESET_KEY = "preset"  # the value that picks the job preset every other value applies to
 STAGE_HASHES_KEY = "stage_hashes"  # written beside the tree in config.yaml; not read back
 # The training fields that change no result (logging, checkpoint cadence: a resume is
 # bit-identical), left out of the train stage's hash.
 TRAIN_UNHASHED = ("log_every", "checkpoint_every")
-VOXEL_SIZE_KEY = "voxel_size"  # a value, not a field: sets extract.occupancy.grid's voxel size
-VOXEL_SIZE_DOC = "occupancy voxel edge in metres; the grid keeps its extent (SSC grid: 0.2)"
 
 
-@dataclass(frozen=True)
-class JobConfig:
-    """Everything one `label_sequence` run needs."""
-
-    sequence: str | None = None  # input sequence directory or URI (.../sequences/<seq>)
-    store: str | None = None  # output store URI: local path or s3://bucket/prefix
-    preset: str = DEFAULT_PRESET  # training preset (tiny, small, default) the `train` settings
-    # start from; values set in a config file or on the command line replace the preset's
-    chunking: ChunkConfig = field(default_factory=ChunkConfig)  # chunk cutting
-    semantics: SemanticsConfig = field(default_factory=SemanticsConfig)  # 2D soft labels
-    train: TrainConfig | None = None  # chunk training (None = a copy of the preset)
-    extract: ExtractConfig = EXTRACT_DEFAULT  # label extraction
-    outputs: JobOutputConfig = field(default_factory=JobOutputConfig)  # what is written
-    checkpoints: CheckpointConfig = field(default_factory=CheckpointConfig)  # training resume
-    cluster: ClusterConfig = field(default_factory=ClusterConfig)  # task placement
-    verify: VerifyConfig = field(default_factory=VerifyConfig)  # checks before a skip
-    lock: LockConfig = field(default_factory=LockConfig)  # one driver per store and sequence
-    evaluate: bool = True  # evaluate against ground truth when the sequence has labels
-    pictures: bool = True  # draw PNGs of the labels in sequences/<seq>/pictures/ (~4 s a run)
-    force: bool = False  # recompute every stage even when its manifest matches
-    only_chunks: tuple[int, ...] | None = None  # restrict the run to these chunk indices
-    skip_bad_frames: bool = False  # leave unreadable frames out (listed in the summary, status
-    # and evaluation) instead of failing the chunks that hold them
-
-    def __post_init__(self) -> None:
-        if self.train is None:
-            object.__setattr__(self, "train", get_preset(self.preset))
-
-
-# The --demo and the tests' tiny jobs: the `tiny` preset, oracle semantics, 1 s chunks
-# (3 chunks for 30 frames at 10 Hz).
-TINY_JOB = {"preset": "tiny", "semantics.source": "oracle", "chunking.length_s": 1.0,
-            "chunking.overlap_frames": 2, "outputs.frames_per_batch": 4}
+def resolve_job(values: Mapping[str, Any], base: Mapping[str, Any] | None = None) -> JobConfig:
+    """The tree of dotted-path (or nested) `values` over `base` values over the job preset they
+    name (the `preset` of `values`, else of `base`, else DEFAULT_PRESET), unchecked: every value
+    replaces the preset's own. ConfigError names an unknown key and the nearest valid one."""
+    merged = flatten(base or {}) | flatten(values)
+    name = coerce(merged.pop(PRESET_KEY, DEFAULT_PRESET), str, PRESET_KEY)
+    return with_values(preset_tree(name), merged)
 
 
 def build_job(values: Mapping[str, Any], base: Mapping[str, Any] | None = None) -> JobConfig:
-    """The job of dotted-path (or nested) `values` over `base` values over the defaults, checked.
-    The `train` settings start from the preset the values name; every other value then replaces
-    its default. ConfigError names an unknown key and the nearest valid one."""
-    merged = flatten(base or {}) | flatten(values)
-    preset = merged.pop("preset", DEFAULT_PRESET)
-    voxel_size = merged.pop(VOXEL_SIZE_KEY, None)
-    cfg = with_values(JobConfig(preset=preset), merged)
-    if voxel_size is not None:
-        size = coerce(voxel_size, float, VOXEL_SIZE_KEY)
-        if size <= 0:
-            raise ConfigError(f"voxel size must be > 0 m, got {size}")
-        cfg = dataclasses.replace(cfg, extract=with_voxel_size(cfg.extract, size))
-    validate(cfg)
+    """`resolve_job`, checked (`JobConfig.validate`)."""
+    cfg = resolve_job(values, base)
+    cfg.validate()
     return cfg
 
 
 def tiny_job(sequence: str, store: str, values: Mapping[str, Any] | None = None,
              **fields: Any) -> JobConfig:
-    """A TINY_JOB over `sequence` into `store`, with dotted-path `values` and top-level `fields`
-    (tests, benchmarks, --demo)."""
-    return build_job({"sequence": sequence, "store": store, **(values or {}), **fields}, TINY_JOB)
-
-
-def validate(cfg: JobConfig) -> None:
-    """Raise ConfigError on values no stage could use (the library configs check their own)."""
-    if not cfg.sequence or not cfg.store:
-        raise ConfigError("a job needs a sequence and a store: --sequence DIR_OR_URI --out STORE")
-    if cfg.chunking.length_s <= 0:
-        raise ConfigError(f"chunk length must be > 0 s, got {cfg.chunking.length_s}")
-    if cfg.chunking.overlap_frames < 0:
-        raise ConfigError(f"chunk overlap must be >= 0 frames, got {cfg.chunking.overlap_frames}")
-    validate_semantics(cfg.semantics)
-    unknown = set(cfg.outputs.kinds) - set(OUTPUT_KINDS)
-    if unknown or not cfg.outputs.kinds:
-        raise ConfigError(f"outputs must be a non-empty subset of {OUTPUT_KINDS}, got "
-                          f"{cfg.outputs.kinds}")
-    if cfg.outputs.frames_per_batch < 1:
-        raise ConfigError(f"frames per batch must be >= 1, got {cfg.outputs.frames_per_batch}")
-    if cfg.cluster.train_cpus is not None and cfg.cluster.train_cpus < 1:
-        raise ConfigError(f"--train-cpus must be >= 1, got {cfg.cluster.train_cpus}")
-    validate_running(cfg)
-
-
-def validate_running(cfg: JobConfig) -> None:
-    """Raise ConfigError on connection, verification, checkpoint and lock settings that cannot
-    work."""
-    if cfg.cluster.connect_timeout_s <= 0:
-        raise ConfigError(f"--connect-timeout must be > 0 s, got {cfg.cluster.connect_timeout_s}")
-    if cfg.verify.mode not in VERIFY_MODES:
-        raise ConfigError(f"--verify must be one of {VERIFY_MODES}, got {cfg.verify.mode!r}")
-    if cfg.train.checkpoint_every < 1:
-        raise ConfigError(f"--checkpoint-every must be >= 1 step, got "
-                          f"{cfg.train.checkpoint_every}")
-    if cfg.checkpoints.upload_every_s < 0:
-        raise ConfigError(f"--checkpoint-upload-s must be >= 0 s, got "
-                          f"{cfg.checkpoints.upload_every_s}")
-    if cfg.lock.lease_s <= 0 or cfg.lock.poll_s <= 0:
-        raise ConfigError(f"lock lease and poll times must be > 0 s, got {cfg.lock.lease_s}, "
-                          f"{cfg.lock.poll_s}")
+    """The `demo` preset's job over `sequence` into `store`, with dotted-path `values` and
+    top-level `fields` (tests, benchmarks, --demo)."""
+    return build_job({"sequence": sequence, "store": store, **(values or {}), **fields},
+                     {PRESET_KEY: DEMO_PRESET})
 
 
 def dump_job(cfg: JobConfig, hashes: Mapping[str, str] | None = None) -> str:

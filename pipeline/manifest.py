@@ -16,7 +16,9 @@ from typing import Any
 
 from splatlabel.errors import DataError
 
-from .store import ERROR_NAME, MANIFEST_NAME, Store, unit_dir
+from .files import ERROR_NAME, MANIFEST_NAME, RUNNING_NAME
+from .store import Store
+from .units import unit_file, unit_key
 
 MANIFEST_VERSION = 1  # bump when the manifest fields change meaning
 
@@ -43,7 +45,7 @@ class Manifest:
 
     @property
     def key(self) -> str:
-        return f"{self.stage}/{self.unit}"
+        return unit_key(self.stage, self.unit)
 
     @functools.cached_property
     def digest(self) -> str:
@@ -80,7 +82,7 @@ class UnitResult:
 
     @property
     def key(self) -> str:
-        return f"{self.stage}/{self.unit}"
+        return unit_key(self.stage, self.unit)
 
     @property
     def ok(self) -> bool:
@@ -88,11 +90,16 @@ class UnitResult:
 
 
 def manifest_path(seq: str, stage: str, unit: str) -> str:
-    return f"{unit_dir(seq, stage, unit)}/{MANIFEST_NAME}"
+    return unit_file(seq, stage, unit, MANIFEST_NAME)
 
 
 def error_path(seq: str, stage: str, unit: str) -> str:
-    return f"{unit_dir(seq, stage, unit)}/{ERROR_NAME}"
+    return unit_file(seq, stage, unit, ERROR_NAME)
+
+
+def running_path(seq: str, stage: str, unit: str) -> str:
+    """The marker of a running attempt (host, pid, start), deleted when the attempt ends."""
+    return unit_file(seq, stage, unit, RUNNING_NAME)
 
 
 def read_manifest(store: Store, seq: str, stage: str, unit: str) -> Manifest | None:
@@ -152,6 +159,11 @@ def files_problem(manifest: Manifest, size_of: Callable[[str], int | None],
         if hash_of(path) != info["sha256"]:
             return f"{path}: content differs from the manifest (sha256)"
     return None
+
+
+def stored_file(manifest: Manifest, name: str) -> str:
+    """The store path of the committed file called `name` (StopIteration when there is none)."""
+    return next(rel for rel in manifest.files if rel.endswith(name))
 
 
 def listed_sizes(store: Store, folders: list[str]) -> dict[str, int]:

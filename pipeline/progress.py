@@ -112,7 +112,7 @@ class ProgressDisplay:
         if result.status == DONE and result.manifest is not None:
             took = f" in {result.manifest.timing.get('duration_s', 0.0):.1f} s"
         reason = f" ({result.error})" if result.status not in (DONE, SKIPPED) else ""
-        print(f"[{time.time() - self.started:7.1f} s] {result.stage}/{result.unit} "
+        print(f"[{time.time() - self.started:7.1f} s] {result.key} "
               f"{result.status}{took}{reason} [{done}/{self.total}]", file=self.stream, flush=True)
 
     def stage_line(self) -> str:

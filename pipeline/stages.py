@@ -28,6 +28,7 @@ from splatlabel.errors import SplatLabelError
 
 from .config import JobConfig, stage_config_hash
 from .faults import FaultPlan, maybe_inject
+from .files import FAULT_MARKERS
 from .manifest import (
     BLOCKED,
     DONE,
@@ -40,8 +41,10 @@ from .manifest import (
     manifest_path,
     read_manifest,
     record_error,
+    running_path,
 )
-from .store import RUNNING_NAME, Store, scratch_dir, unit_dir
+from .store import Store, scratch_dir, sequence_layout
+from .units import task_name
 
 HASH_BUFFER_BYTES = 4 << 20  # read size when hashing local output files
 LOG = logging.getLogger("splatlabel.pipeline")
@@ -60,12 +63,16 @@ class StageUnavailable(SplatLabelError):
     """A stage's library module is not installed or lacks the function the stage calls."""
 
 
+StageInputs = dict[str, Manifest]  # what a stage function gets: input unit key -> its manifest
+StageMeta = dict[str, Any]  # what it returns: the manifest's meta (PHASES_KEY: its timing)
+
+
 @dataclass(frozen=True)
 class StageSpec:
     """One stage of the DAG."""
 
     name: str  # stage name: split, precompute, train, views, transients, extract, stitch, evaluate
-    fn: Callable[..., dict[str, Any]]  # (ctx, inputs: dict[str, Manifest]) -> meta
+    fn: Callable[[StageContext, StageInputs], StageMeta]  # (ctx, inputs) -> meta
     requires: tuple[str, ...] = ()  # "module" or "module:attr" the function needs
     uses_gpu: bool | Callable[[JobConfig], bool] = False  # asks for a GPU when the cluster has
     # one; a function decides per job (e.g. only when the 2D source is SAM 3)
@@ -174,7 +181,7 @@ def commit_outputs(ctx: StageContext) -> dict[str, dict[str, Any]]:
 def once_marker(store: Store, seq: str) -> Callable[[str], bool]:
     """A marker in the store that says "first time" exactly once (for the kill fault)."""
     def first_time(name: str) -> bool:
-        rel = f"work/{seq}/_faults/{name}"
+        rel = f"{sequence_layout(seq)['work']}/{FAULT_MARKERS}/{name}"
         if store.exists(rel):
             return False
         store.write_bytes(rel, b"1")
@@ -231,7 +238,7 @@ def run_unit(spec: StageSpec, ctx_args: dict[str, Any], *input_results: UnitResu
                        store=store, workdir=scratch_dir(store, seq, spec.name, unit),
                        progress=ctx_args.get("progress"))
     started = time.time()
-    running = f"{unit_dir(seq, spec.name, unit)}/{RUNNING_NAME}"
+    running = running_path(seq, spec.name, unit)
     store.write_bytes(running, json.dumps({"start": started, "host": socket.gethostname(),
                                            "pid": os.getpid()}).encode())
     try:
@@ -288,7 +295,7 @@ def remote_options(spec: StageSpec, seq: str, unit: str, cfg: JobConfig,
     shared_cpus: the CPUs a `shares_node` stage's task takes (its torch threads).
     """
     cpus = shared_cpus if spec.shares_node else 1
-    options: dict[str, Any] = {"name": f"{spec.name}/{seq}/{unit}",
+    options: dict[str, Any] = {"name": task_name(spec.name, seq, unit),
                                "max_retries": cfg.cluster.max_retries, "num_cpus": cpus}
     if spec.uses_gpu(cfg) if callable(spec.uses_gpu) else spec.uses_gpu:
         options["num_gpus"] = task_gpus(spec, cfg, cluster_gpus)

@@ -16,17 +16,17 @@ import yaml
 from splatlabel.errors import DataError
 from splatlabel.eval.predictions import SEMANTICS_NOTE  # in sequences/<seq>/: the 2D source
 
+from .files import CONFIG_FILE, ERROR_NAME, MANIFEST_NAME, PLAN_FILE, RUNNING_NAME
 from .frames import LEFT_OUT_KEY, left_out_lines
 from .lock import current_driver
-from .manifest import read_error, read_manifest
+from .manifest import read_error, read_manifest, running_path
 from .settings import LockConfig
-from .store import ERROR_NAME, MANIFEST_NAME, RUNNING_NAME, Store, sequence_layout, unit_dir
+from .store import Store, sequence_layout
+from .units import SEQUENCE_UNIT, parse_key, unit_key
 
 STAGE_ORDER = ("split", "precompute", "train", "views", "transients", "extract", "stitch",
                "evaluate", "pictures")  # as planned per chunk, then labelling
 DONE, RUNNING, FAILED, PENDING = "done", "running", "failed", "pending"  # states status shows
-PLAN_FILE = "_plan.json"  # same name as pipeline.dag.PLAN_FILE (kept here: no Ray import)
-CONFIG_FILE = "config.yaml"  # the last run's resolved settings (`--config` reads it back)
 HASH_SHOWN = 12  # leading hex digits of a stage hash that status prints
 STATUS_READERS = 16  # unit files read at once (on S3 each read is a round trip)
 
@@ -63,7 +63,7 @@ def planned_units(store: Store, seq: str, listed: Iterable[tuple[str, str]]
     keys: list[str] = []
     if store.exists(f"{work}/{PLAN_FILE}"):
         keys = json.loads(store.read_bytes(f"{work}/{PLAN_FILE}"))
-    pairs = [("split", "all"), *(tuple(k.split("/", 1)) for k in keys), *listed]
+    pairs = [("split", SEQUENCE_UNIT), *(parse_key(k) for k in keys), *listed]
     return sorted(dict.fromkeys(pairs), key=lambda p: (
         STAGE_ORDER.index(p[0]) if p[0] in STAGE_ORDER else 99, p[1]))
 
@@ -83,7 +83,7 @@ def unit_status(store: Store, seq: str, stage: str, unit: str, names: set[str],
             return UnitStatus(stage, unit, DONE,
                               f"{manifest.timing.get('duration_s', 0.0):.1f} s")
     if RUNNING_NAME in names:
-        rel = f"{unit_dir(seq, stage, unit)}/{RUNNING_NAME}"
+        rel = running_path(seq, stage, unit)
         info = json.loads(store.read_bytes(rel)) if store.exists(rel) else {}
         since = time.time() - float(info.get("start", time.time()))
         return UnitStatus(stage, unit, RUNNING, f"on {info.get('host')} for {since:.0f} s")
@@ -126,7 +126,7 @@ def print_status(rows: list[UnitStatus], seq: str, verbose: bool, out: TextIO,
             print(f"  {stage:<11}{row}", file=out)
     for r in rows:
         if verbose or r.state in (FAILED, RUNNING):
-            print(f"  {r.stage}/{r.unit}: {r.state} {r.detail}".rstrip(), file=out)
+            print(f"  {unit_key(r.stage, r.unit)}: {r.state} {r.detail}".rstrip(), file=out)
 
 
 def print_config(store: Store, seq: str, out: TextIO, full: bool) -> None:
@@ -151,7 +151,7 @@ def print_run_notes(store: Store, seq: str, out: TextIO) -> None:
     """The driver running the sequence (if any) and the frames its split left out."""
     driver = current_driver(store, seq, LockConfig.lease_s)
     print(f"  driver: {driver.describe() if driver else 'none running'}", file=out)
-    split = read_manifest(store, seq, "split", "all")
+    split = read_manifest(store, seq, "split", SEQUENCE_UNIT)
     left_out = split.meta.get(LEFT_OUT_KEY, []) if split is not None else []
     if left_out:
         print(f"  frames left out (--skip-bad-frames): {len(left_out)}", file=out)

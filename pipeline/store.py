@@ -10,7 +10,8 @@ Layout under the store root (documented in docs/PIPELINE.md):
     work/<seq>/_plan.json                                every unit of the last run (for status)
     work/<seq>/_driver/<generation>.json                 the driver lock (pipeline/lock.py)
 
-Every path handed to a Store is relative to its root and uses "/".
+Every path handed to a Store is relative to its root and uses "/". The file names are in
+pipeline/files.py, a unit's directory and key in pipeline/units.py.
 """
 
 from __future__ import annotations
@@ -30,10 +31,7 @@ import pyarrow.fs as pafs
 from splatlabel.errors import ConfigError, DataError
 
 COPY_BUFFER_BYTES = 4 << 20  # chunk size when streaming files in and out of the store
-MANIFEST_NAME = "_manifest.json"  # the commit marker of a unit
-ERROR_NAME = "_error.json"  # the failure record of a unit
 SCRATCH_DIR = "splatlabel-scratch"  # under the system temp dir: local working files of units
-RUNNING_NAME = "_running.json"  # present while an attempt runs (stale after a killed worker)
 S3_ENDPOINT_ENV = "SPLATLABEL_S3_ENDPOINT"  # e.g. http://127.0.0.1:9000 (MinIO); with the scheme
 S3_PRECONDITION_FAILED = "PreconditionFailed"  # S3's answer to a conditional PUT of an existing key
 S3_CONDITIONAL_CONFLICT = "ConditionalRequestConflict"  # a concurrent conditional PUT: retry it
@@ -245,11 +243,6 @@ def scratch_dir(store: Store, seq: str, stage: str, unit: str) -> Path:
 def sequence_layout(seq: str) -> dict[str, str]:
     """Where a sequence's products and work live, relative to the store root."""
     return {"outputs": f"sequences/{seq}", "work": f"work/{seq}"}
-
-
-def unit_dir(seq: str, stage: str, unit: str) -> str:
-    """The store directory of one stage unit."""
-    return f"work/{seq}/{stage}/{unit}"
 
 
 def split_file_uri(uri: str) -> tuple[Store, str]:

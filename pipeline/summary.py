@@ -8,9 +8,9 @@ from typing import TextIO
 
 from splatlabel.semantics.base import describe_line
 
-from .dag import JobReport
 from .frames import left_out_lines
 from .manifest import BLOCKED, DONE, FAILED, SKIPPED
+from .report import JobReport
 from .status import STAGE_ORDER
 
 STATUS_ORDER = (DONE, SKIPPED, FAILED, BLOCKED)
@@ -74,13 +74,13 @@ def print_store_repairs(report: JobReport, out: TextIO) -> None:
 
 def print_pictures(report: JobReport, out: TextIO) -> None:
     """Where the run's pictures are and the command that records the labels for the viewer."""
-    result = report.results.get("pictures/all")
+    result = report.sequence_result("pictures")
     if result is None or not result.ok:
         return
     print(f"pictures: {report.outputs}/pictures/", file=out)
     if "://" in report.store:
         return  # the viewer reads a local store
-    split = report.results.get("split/all")
+    split = report.sequence_result("split")
     source = result.manifest.meta.get("input")
     labelled = split is not None and split.ok and split.manifest.meta.get("has_gt")
     gt = f" --gt {source}" if labelled and source and "://" not in source else ""

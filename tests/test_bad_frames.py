@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 
 from pipeline.config import tiny_job
-from pipeline.dag import plan_chunk_units, run_job
 from pipeline.frames import LEFT_OUT_KEY, bad_frames
-from pipeline.library import STAGES, open_run_sequence
+from pipeline.job import run_job
+from pipeline.library import STAGES
 from pipeline.manifest import BLOCKED, DONE, FAILED, SKIPPED
+from pipeline.plan import plan_chunk_units
+from pipeline.stage_inputs import open_run_sequence
 from pipeline.stages import StageSpec, run_unit
 from pipeline.status import main as status_main
 from pipeline.store import Store

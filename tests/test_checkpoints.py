@@ -128,7 +128,7 @@ def train_job(seq: Path, store: Path):
 
 
 def test_a_retry_on_another_node_resumes_from_the_store_to_the_same_model(tmp_path, monkeypatch):
-    from pipeline.dag import run_job
+    from pipeline.job import run_job
     from splatlabel.data.synthetic import generate_sequence
 
     seq = generate_sequence(tmp_path / "input", preset="tiny", seed=0, frames=8)

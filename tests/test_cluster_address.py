@@ -98,7 +98,7 @@ import sys, time
 sys.path.insert(0, {repo!r})
 import ray
 from pipeline.config import build_job
-from pipeline.dag import connect_ray
+from pipeline.job import connect_ray
 cfg = build_job({{"sequence": "s", "store": "o", "semantics.source": "oracle",
                   "cluster.num_cpus": 1}})
 started = time.monotonic()

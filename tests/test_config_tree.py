@@ -1,5 +1,5 @@
-"""The configuration tree: field comments as help, typed values, a resolved config that
-round-trips (file -> job -> identical stage hashes), and the command line generated from it."""
+"""The configuration tree: field docstrings as help, typed values, a resolved config that
+round-trips (file -> job -> identical stage hashes), and the command line derived from it."""
 
 from __future__ import annotations
 
@@ -9,14 +9,14 @@ import pytest
 import yaml
 from test_pipeline import FAKE_STAGES, fake_sequence, job  # noqa: F401,F811 - fixture
 
-from pipeline.cli import build_parser, job_config
+from pipeline.cli import job_config, parse_args
 from pipeline.config import STAGE_HASHES_KEY, build_job, dump_job, stage_hashes
-from pipeline.dag import run_job
+from pipeline.files import CONFIG_FILE
+from pipeline.job import run_job
 from pipeline.manifest import SKIPPED
-from pipeline.status import CONFIG_FILE
 from pipeline.status import main as status_main
 from splatlabel.errors import ConfigError
-from splatlabel.utils.configtree import field_docs, leaves, parse_text
+from splatlabel.utils.configtree import format_text, leaves, parse_text
 
 STAGES = ("split", "precompute", "train", "views", "transients", "extract", "stitch",
           "evaluate", "pictures")
@@ -30,13 +30,23 @@ def base_job(values: dict | None = None):
                       **(values or {})})
 
 
-def test_field_comments_are_the_docs_continuation_lines_included():
-    from pipeline.config import JobConfig
-    from splatlabel.train.config import LossConfig
+def help_words(capsys) -> str:
+    """The job's --help, its words joined by single spaces (tyro draws boxes and wraps lines)."""
+    with pytest.raises(SystemExit) as done:
+        parse_args(["--help"])
+    assert done.value.code == 0
+    return " ".join(capsys.readouterr().out.replace("\u2502", " ").split())
 
-    assert field_docs(JobConfig)["preset"].endswith("values set in a config file or on the "
-                                                    "command line replace the preset's")
-    assert field_docs(LossConfig)["regularise_rendered_only"].startswith("per-Gaussian")
+
+def test_field_docstrings_are_the_help_each_one_paragraph(capsys):
+    text = help_words(capsys)
+    assert ("--preset STR The job preset this tree started from (pipeline/presets.py): a config "
+            "file's or the command line's preset picks the whole tree") in text
+    assert "--chunking.length_s FLOAT Target chunk duration, seconds. (default: 20.0)" in text
+    # a library config's docstring is shown whole, not only its first line
+    assert ("--train.losses.regularise_rendered_only BOOL Per-Gaussian regularisers average over "
+            "the step's rendered Gaussians only (see splatlabel.train.losses.regularisers); "
+            "False = over all. (default: true)") in text
 
 
 def test_derived_model_fields_are_neither_listed_nor_settable():
@@ -45,6 +55,8 @@ def test_derived_model_fields_are_neither_listed_nor_settable():
     assert not {"train.model.gated_mask", "train.model.sharpness"} & paths
     with pytest.raises(ConfigError, match="unknown configuration key 'train.model.sharpness'"):
         base_job({"train.model.sharpness": 3.0})
+    with pytest.raises(SystemExit):
+        parse_args(["--out", "x", "--train.model.sharpness", "3"])
 
 
 def test_command_line_text_is_parsed_by_the_field_type():
@@ -55,6 +67,8 @@ def test_command_line_text_is_parsed_by_the_field_type():
         parse_text("1,2", tuple[float, float, float], "x")
     with pytest.raises(ConfigError, match="x must be true or false"):
         parse_text("maybe", bool, "x")
+    for value, tp in ((None, int | None), (False, bool), ((2, 3), tuple[int, ...]), (0.25, float)):
+        assert parse_text(format_text(value), tp, "x") == value  # --help's defaults read back
 
 
 def test_a_resolved_config_reads_back_to_the_same_job_and_stage_hashes(tmp_path):
@@ -62,10 +76,10 @@ def test_a_resolved_config_reads_back_to_the_same_job_and_stage_hashes(tmp_path)
     assert cfg.extract.occupancy.grid.voxel_size == 0.4 and cfg.train.ablation.hard_labels
     path = tmp_path / "config.yaml"
     path.write_text(dump_job(cfg, stage_hashes(cfg, STAGES)))
-    again = job_config(build_parser().parse_args(["--config", str(path)]))
+    again = job_config(parse_args(["--config", str(path)]))
     assert again == cfg
     assert stage_hashes(again, STAGES) == yaml.safe_load(path.read_text())[STAGE_HASHES_KEY]
-    override = job_config(build_parser().parse_args(["--config", str(path), "--seed", "3"]))
+    override = job_config(parse_args(["--config", str(path), "--seed", "3"]))
     assert override.train.seed == 3 and override.extract == cfg.extract  # the command line wins
 
 
@@ -77,7 +91,7 @@ def test_a_run_records_its_config_and_a_rerun_from_it_skips_everything(fake_sequ
     written = store / "work" / "00" / CONFIG_FILE
     recorded = yaml.safe_load(written.read_text())
     assert recorded["extract"]["points"]["k"] == 5
-    rerun = job_config(build_parser().parse_args(["--config", str(written)]))
+    rerun = job_config(parse_args(["--config", str(written)]))
     assert stage_hashes(rerun, tuple(FAKE_STAGES)) == recorded[STAGE_HASHES_KEY]
     again = run_job(rerun, FAKE_STAGES, executor="inline", stream=io.StringIO())
     assert {r.status for r in again.results.values()} == {SKIPPED}
@@ -89,21 +103,22 @@ def test_a_run_records_its_config_and_a_rerun_from_it_skips_everything(fake_sequ
     assert "        k: 5" in full.getvalue()
 
 
-def test_every_setting_of_the_tree_is_an_option_with_its_comment_as_help(capsys):
-    parser = build_parser()
-    options = {o for action in parser._actions for o in action.option_strings}
+def test_every_setting_of_the_tree_is_an_option_with_its_help(capsys):
     tree = leaves(base_job())
-    assert [leaf.path for leaf in tree if f"--{leaf.path}" not in options] == []
-    with pytest.raises(SystemExit):
-        parser.parse_args(["--help"])
-    text = capsys.readouterr().out
-    assert "--train.strategy.noise_lr VALUE" in text
-    assert field_docs(type(base_job().train.strategy))["noise_lr"][:30] in " ".join(text.split())
+    text = help_words(capsys)
+    assert [leaf.path for leaf in tree if f"--{leaf.path} " not in text] == []
+    assert "--train.strategy.noise_lr FLOAT" in text
+
+
+def test_every_setting_reads_back_its_own_value_from_the_command_line():
+    """Each leaf given as the text --help shows for it parses to the value it had: every type's
+    spelling round-trips through the command line."""
+    cfg = base_job(UNUSUAL)
+    argv = [word for leaf in leaves(cfg) for word in (f"--{leaf.path}", format_text(leaf.value))]
+    assert job_config(parse_args(argv)) == cfg
 
 
 def test_an_unknown_option_names_the_nearest_valid_one(capsys):
-    from pipeline.cli import parse_args
-
     with pytest.raises(SystemExit):
         parse_args(["--out", "x", "--train.optim.stepz", "3"])
     assert "nearest valid option: --train.optim.steps" in capsys.readouterr().err

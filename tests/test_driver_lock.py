@@ -180,7 +180,7 @@ from pathlib import Path
 sys.path[:0] = [{repo!r}, {tests!r}]
 import test_pipeline as tp
 from pipeline.config import LockConfig
-from pipeline.dag import run_job
+from pipeline.job import run_job
 from pipeline.lock import DriverBusy
 
 seq, store, log, wait = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], sys.argv[4] == "wait"

@@ -1,6 +1,6 @@
-"""The GPU lane (benchmarks/gpu_check.py, issue 21): its CPU dry run end to end, its step runner
-(failures, deadlines, --only), the open3d-free voxel downsampling it relies on, and (CUDA only)
-gsplat against our tile backend on the CPU renderer tests' scenes."""
+"""The GPU lane (benchmarks/gpu_check.py): its CPU dry run end to end and its step runner
+(benchmarks/step_runner.py: failures, deadlines, --only). Its CUDA checks are tests of their own
+(tests/test_cuda_parity.py, tests/test_render_gsplat.py)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,7 @@ import zipfile
 from dataclasses import fields
 from pathlib import Path
 
-import numpy as np
 import pytest
-import torch
 
 from splatlabel.errors import ConfigError
 
@@ -104,13 +102,11 @@ def test_dry_run_figures(dry_run):
     assert steps["install"]["figures"]["wheels"] == [PROBE_WHEEL]
     tests = steps["cuda_tests"]["figures"]
     assert tests["tests"] >= 1 and tests["failures"] == 0 and tests["errors"] == 0
-    assert "tests/test_render_gsplat.py" in tests["files"]
-    errors = steps["relocation"]["figures"]["max_relative_error"]
-    assert 0 < errors["opacity"] < 1e-4 and 0 < errors["scales"] < 1e-3
-    assert set(steps["render_parity"]["figures"]["ms_forward_backward"]) == {"torch",
-                                                                             "torch-autograd"}
+    assert tests["skipped"] == tests["tests"]  # no GPU here
+    assert {"tests/test_render_gsplat.py", "tests/test_cuda_parity.py"} <= set(tests["files"])
     train = steps["train"]["figures"]
     assert 1 <= train["steps_done"] <= train["schedule_steps"] and train["steps_per_s"] > 0
+    assert train["cut_by_budget"] == (train["steps_done"] < train["schedule_steps"])
     assert train["gaussians_end"] > 0 and train["gaussians_trace"][0][0] == 0
     extract = steps["extract"]["figures"]
     assert extract["frames"] == 3 and extract["points_s_per_frame"] > 0
@@ -177,10 +173,10 @@ def test_steps_are_cut_to_the_deadline(tmp_path):
 
 def test_only_runs_the_named_steps_and_what_they_need(tmp_path):
     gpu_check = load_gpu_check()
-    assert gpu_check.selected_steps(("quality",)) == {"quality", "extract", "train",
-                                                      "gsplat_build", "install", "data"}
+    assert gpu_check.selected_steps(("quality",), gpu_check.STEPS) == {
+        "quality", "extract", "train", "gsplat_build", "install", "data"}
     with pytest.raises(ConfigError, match="unknown steps"):
-        gpu_check.selected_steps(("nonsense",))
+        gpu_check.selected_steps(("nonsense",), gpu_check.STEPS)
     steps = (fake_step(gpu_check, "a", lambda c, b: ("a", {})),
              fake_step(gpu_check, "b", lambda c, b: ("b", {}), needs=("a",)),
              fake_step(gpu_check, "c", lambda c, b: ("c", {})))
@@ -196,115 +192,3 @@ def test_install_names_the_folder_holding_two_versions(tmp_path):
     write_probe_wheel(wheels, "gpucheck_probe-0.2-py3-none-any.whl")
     with pytest.raises(ConfigError, match=str(wheels)):
         gpu_check.step_install(ctx, 30.0)
-
-
-# --- voxel downsampling without open3d (splatlabel.train.init) ------------------------------
-
-
-def cloud(seed: int = 0, count: int = 5000) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    return (rng.normal(size=(count, 3)) * [15.0, 8.0, 1.5] + [3.0, -40.0, 1.0]).astype(np.float32)
-
-
-def sorted_rows(points: np.ndarray) -> np.ndarray:
-    return points[np.lexsort(points.T[::-1])]
-
-
-@pytest.mark.parametrize("voxel_size", [0.15, 0.35, 2.0])
-def test_numpy_voxel_downsampling_equals_open3d(voxel_size):
-    o3d = pytest.importorskip("open3d")
-    from splatlabel.train.init import voxel_centroids
-
-    points = cloud()
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
-    expected = np.asarray(pcd.voxel_down_sample(voxel_size).points, dtype=np.float32)
-    ours = voxel_centroids(points, voxel_size)
-    assert ours.dtype == np.float32 and len(ours) < len(points)
-    np.testing.assert_array_equal(sorted_rows(ours), sorted_rows(expected))
-
-
-def test_voxel_downsample_falls_back_without_open3d(monkeypatch):
-    from splatlabel.train import init
-
-    points = cloud(seed=1, count=2000)
-    monkeypatch.setattr(init, "o3d", None)
-    means = init.voxel_downsample(points, 0.5)
-    # every centroid lies in the cell of the voxel grid (anchored half a voxel below the minimum)
-    origin = points.astype(np.float64).min(axis=0) - 0.25
-    cells = np.floor((points - origin) / 0.5).astype(np.int64)
-    assert len(means) == len(np.unique(cells, axis=0))
-    inside = np.floor((means - origin) / 0.5).astype(np.int64)
-    assert len(np.unique(inside, axis=0)) == len(means)
-    assert init.voxel_downsample(points[:0], 0.5).shape == (0, 3)
-    with pytest.raises(ConfigError, match="voxel_size"):
-        init.voxel_downsample(points, 0.0)
-
-
-# --- CUDA: gsplat on the CPU renderer tests' scenes (tests/test_render.py) -------------------
-
-NEEDS_GSPLAT = (
-    pytest.mark.cuda,
-    pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU"),
-    pytest.mark.skipif(importlib.util.find_spec("gsplat") is None, reason="needs gsplat"),
-)
-
-
-def needs_gsplat(test):
-    """Mark a test as a CUDA test that compares with gsplat (skipped without either)."""
-    for mark in NEEDS_GSPLAT:
-        test = mark(test)
-    return test
-
-
-def cpu_renderer_scene_on_cuda(seed: int):
-    """tests/test_render.py's random_scene (partial tiles, an opaque cluster, Gaussians behind
-    the camera and at the near plane, off-screen and huge ones) as float32 CUDA leaves."""
-    from test_render import HEIGHT, WIDTH, random_scene  # tests/ is on sys.path (rootdir)
-
-    scene, K, viewmat = random_scene(seed)
-    device = torch.device("cuda")
-    leaves = {k: v.float().to(device).requires_grad_(True) for k, v in scene.items()}
-    return leaves, K.float().to(device), viewmat.float().to(device), WIDTH, HEIGHT
-
-
-def render_and_grads(leaves, K, viewmat, width, height, backend: str, seed: int):
-    """(features, alpha, depth, gradients) of a seeded linear functional of the render."""
-    from splatlabel.render import RenderRules, rasterize
-    from splatlabel.render.gsplat_backend import installed_max_alpha
-
-    for t in leaves.values():
-        t.grad = None
-    out = rasterize(*leaves.values(), viewmat, K, width, height, backend=backend,
-                    rules=RenderRules(alpha_max=installed_max_alpha()))
-    out.retain_means2d_grad()
-    g = torch.Generator().manual_seed(seed)
-    weights = [torch.randn(x.shape, generator=g).to(x) for x in (out.features, out.alpha)]
-    # alpha * depth is the accumulated depth: smooth where alpha -> 0, unlike the expected depth
-    loss = ((out.features * weights[0]).sum() + (out.alpha * weights[1]).sum()
-            + 0.01 * (out.alpha * out.depth).sum())
-    loss.backward()
-    grads = {k: t.grad.clone() for k, t in leaves.items()} | {"means2d": out.means2d_grad()}
-    return out.features.detach(), out.alpha.detach(), out.depth.detach(), grads
-
-
-def assert_images_close(ours: torch.Tensor, theirs: torch.Tensor, tol: float = 1e-3) -> None:
-    """Within tol except rare float32 flips of which Gaussian first takes T below 1e-4."""
-    diff = (ours - theirs).abs()
-    assert (diff > tol).double().mean() <= 1e-3, float(diff.max())
-    assert diff.max() <= 0.05, float(diff.max())
-
-
-@needs_gsplat
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_gsplat_matches_torch_backend_on_cpu_renderer_scenes(seed):
-    leaves, K, viewmat, width, height = cpu_renderer_scene_on_cuda(seed)
-    ours = render_and_grads(leaves, K, viewmat, width, height, "torch", seed)
-    theirs = render_and_grads(leaves, K, viewmat, width, height, "gsplat", seed)
-    assert_images_close(ours[0], theirs[0])
-    assert_images_close(ours[1], theirs[1])
-    covered = ours[1] > 0.5
-    assert_images_close(theirs[2][covered] / ours[2][covered],
-                        torch.ones_like(ours[2][covered]))
-    for name, mine in ours[3].items():
-        reference = theirs[3][name]
-        assert (mine - reference).norm() <= 1e-2 * reference.norm().clamp_min(1e-12), name

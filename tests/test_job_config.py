@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from pipeline.config import build_job, stage_config_hash
-from pipeline.library import extract_config, train_preset
+from pipeline.stage_inputs import extract_config, train_preset
 from splatlabel.errors import ConfigError
 
 
@@ -189,20 +189,21 @@ def test_transients_stage_runs_only_for_lidar_occupancy_carved_by_free_space():
 
 
 def test_a_job_must_name_its_2d_source():
-    with pytest.raises(ConfigError, match="name the 2D semantic source"):
+    with pytest.raises(ConfigError, match="semantics.source is not set: name the 2D semantic "
+                       "source"):
         build_job({"sequence": "seq", "store": "store"})
-    with pytest.raises(ConfigError, match="--segmenter-model"):
+    with pytest.raises(ConfigError, match="semantics.source segmenter needs "
+                       "semantics.segmenter_model: .*--segmenter-model"):
         job({"semantics.source": "segmenter"})
 
 
 def test_job_command_line_has_no_silent_oracle(capsys):
-    from jobs.label_sequence import build_parser, job_config, main
+    from jobs.label_sequence import job_config, main, parse_args
 
-    parser = build_parser()
-    assert "semantics.source" not in parser.parse_args(["--sequence", "s", "--out", "o"]).settings
+    assert parse_args(["--sequence", "s", "--out", "o"]).job.semantics.source is None
     assert main(["--sequence", "s", "--out", "o"]) == 2
     assert "name the 2D semantic source" in capsys.readouterr().err
-    demo = job_config(parser.parse_args(["--demo", "--out", "o"]), "s")
+    demo = job_config(parse_args(["--demo", "--out", "o"]), "s")
     assert demo.semantics.source == "oracle"  # the demo's synthetic renders: named as such
 
 

@@ -267,7 +267,7 @@ def run_in_thread(fn, *args, **kwargs):
 
 
 def test_units_spread_over_the_nodes_and_a_killed_gpu_node_costs_one_retry(lane, tmp_path):
-    from pipeline.dag import run_job
+    from pipeline.job import run_job
 
     ensure_gpu_nodes(lane, 2)
     gpu_ids = set(lane.gpu_nodes)
@@ -448,7 +448,7 @@ def uninterrupted_model(seq: Path, store: Path, threads: int) -> bytes:
     import torch
 
     from pipeline.config import tiny_job
-    from pipeline.dag import run_job
+    from pipeline.job import run_job
     from pipeline.library import STAGES
 
     cfg = tiny_job(str(seq), str(store), {

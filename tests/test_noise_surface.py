@@ -27,9 +27,11 @@ IDX = {name: i for i, name in enumerate(SEMANTICKITTI19)}
 H, W = 48, 96  # image of the unit tests
 SPACING_M = 0.25  # world spacing of the pixels' surface points
 # Checksums (sha256, first 16 hex digits) of the presets' logits on the input of preset_input(),
-# computed with the noise code as it was before surface noise existed: unchanged behaviour.
-REFERENCE_LOGITS = {"clean": "eac6709a48d0b738", "realistic": "d99f1be6a764354c",
-                    "hard": "2c07a1f2365d96d3"}
+# rounded to LOGIT_DECIMALS: unchanged behaviour. Rounded, because vectorised float code (blur,
+# resize, exp) differs in the last bits from one CPU's instruction set to another's.
+REFERENCE_LOGITS = {"clean": "eac6709a48d0b738", "realistic": "541876072f4321c7",
+                    "hard": "0cc4ceca46f96875"}
+LOGIT_DECIMALS = 3
 # Oracle digests (seed 0) from that code: caches and stores keyed by them stay valid.
 REFERENCE_HASHES = {"clean": "fb0ad8116401efbc", "realistic": "6457b06c21eafc95",
                     "hard": "0638f124e18f8adb"}
@@ -49,7 +51,7 @@ def digest(array: np.ndarray) -> str:
 def test_presets_without_surface_noise_are_unchanged(preset):
     logits = corrupt_labels(preset_input(), SEMANTICKITTI19, NOISE_PRESETS[preset],
                             np.random.default_rng(3))
-    assert digest(logits) == REFERENCE_LOGITS[preset]
+    assert digest(np.round(logits, LOGIT_DECIMALS)) == REFERENCE_LOGITS[preset]
     assert get_source("oracle", noise=preset, seed=0).config_hash() == REFERENCE_HASHES[preset]
 
 

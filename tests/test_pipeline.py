@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 from pipeline.config import JobConfig, build_job, stage_config_hash
-from pipeline.dag import plan_chunk_units, run_job
 from pipeline.faults import FAULTS_ENV
-from pipeline.library import frame_holders
+from pipeline.job import run_job
 from pipeline.manifest import BLOCKED, DONE, FAILED, SKIPPED
+from pipeline.plan import UnitPlan, frame_holders, plan_chunk_units
 from pipeline.stages import StageSpec, missing_requirement, remote_options
 from pipeline.status import main as status_main
 from pipeline.store import Store
@@ -333,7 +333,8 @@ def test_killed_worker_is_retried_and_job_succeeds(ray_local, fake_sequence, tmp
 
 
 def test_progress_actor_counts_units_and_training(ray_local, fake_sequence, tmp_path):
-    from pipeline.dag import RayExecutor, Scheduler, UnitPlan
+    from pipeline.executors import RayExecutor
+    from pipeline.scheduler import Scheduler
 
     executor = RayExecutor("00")
     sched = Scheduler(job(fake_sequence, tmp_path / "p"), "00", Store(str(tmp_path / "p")),
@@ -372,18 +373,18 @@ def test_cli_help_and_options_map_onto_the_job_config(capsys):
                    "--train-cpus", "--config", "--train.optim.steps",
                    "--extract.points.fallback_k"):
         assert option in text
-    args = label_sequence.build_parser().parse_args(
+    args = label_sequence.parse_args(
         ["--demo", "--out", "x", "--only-chunks", "1,2", "--outputs", "points"])
     cfg = label_sequence.job_config(args, "seq/00")
-    assert cfg.preset == "tiny" and cfg.chunking.length_s == 1.0
+    assert cfg.preset == "demo" and cfg.chunking.length_s == 1.0
     assert cfg.only_chunks == (1, 2) and cfg.outputs.kinds == ("points",)
-    args = label_sequence.build_parser().parse_args(["--sequence", "s", "--out", "x",
-                                                     "--semantics", "oracle"])
+    args = label_sequence.parse_args(["--sequence", "s", "--out", "x",
+                                      "--semantics", "oracle"])
     assert label_sequence.job_config(args, "s").preset == "small"
     from splatlabel.errors import ConfigError
 
     with pytest.raises(ConfigError, match="sam3-checkpoint"):
-        label_sequence.job_config(label_sequence.build_parser().parse_args(
+        label_sequence.job_config(label_sequence.parse_args(
             ["--sequence", "s", "--out", "x", "--semantics", "sam3"]), "s")
 
 
@@ -474,7 +475,7 @@ def check_segmenter_from_s3(tmp_path):
     from tiny_tflite import build_tiny_model
 
     from pipeline.config import semantics_files
-    from pipeline.library import build_source
+    from pipeline.sources import build_source
     from splatlabel.semantics.config import SemanticsConfig
     from splatlabel.semantics.litert import file_sha256
 
@@ -528,8 +529,8 @@ def test_views_unit_stores_the_chunk_vote_that_extract_reads(synthetic_urban, tm
     """The real views stage votes once over the chunk's frames; an extract batch reads exactly
     what view_labels gives its frames, and a recomputed unit writes the same bytes."""
     from pipeline.config import tiny_job
-    from pipeline.library import (
-        STAGES,
+    from pipeline.library import STAGES
+    from pipeline.stage_inputs import (
         extract_config,
         precomputed_semantics,
         train_preset,
@@ -571,7 +572,7 @@ def test_views_unit_stores_the_chunk_vote_that_extract_reads(synthetic_urban, tm
 
 
 def test_stored_view_labels_fail_clearly_naming_the_file(tmp_path, monkeypatch):
-    from pipeline.library import read_view_labels, write_view_labels
+    from pipeline.frame_arrays import read_view_labels, write_view_labels
     from splatlabel.errors import DataError
     from splatlabel.extract import FrameJob
 
@@ -620,7 +621,8 @@ def test_transients_unit_stores_the_counts_that_extract_passes_on(synthetic_urba
     import splatlabel.extract as extract_lib
     import splatlabel.model as model_lib
     from pipeline.config import tiny_job
-    from pipeline.library import STAGES, chunk_part, extract_config
+    from pipeline.library import STAGES
+    from pipeline.stage_inputs import chunk_part, extract_config
     from pipeline.stages import StageContext, run_unit
     from splatlabel.data import open_sequence
     from splatlabel.extract import transient_counts
@@ -659,7 +661,7 @@ def test_transients_unit_stores_the_counts_that_extract_passes_on(synthetic_urba
                      split)
     assert again.status == DONE and again.manifest.digest == transients.manifest.digest
     # counts of another stride than extraction keeps: the error names the store file
-    from pipeline.library import TRANSIENT_COUNTS, write_frame_arrays
+    from pipeline.frame_arrays import TRANSIENT_COUNTS, write_frame_arrays
     from splatlabel.errors import DataError
 
     (rel,) = [r for r in transients.manifest.files if r.endswith("transients.npz")]
@@ -683,7 +685,7 @@ class SimpleManifest:
 
 
 def test_stored_transient_counts_fail_clearly_naming_the_file(tmp_path):
-    from pipeline.library import TRANSIENT_COUNTS, read_frame_arrays, write_frame_arrays
+    from pipeline.frame_arrays import TRANSIENT_COUNTS, read_frame_arrays, write_frame_arrays
     from splatlabel.errors import DataError
 
     path = tmp_path / "transients.npz"
@@ -704,7 +706,7 @@ def test_stored_transient_counts_fail_clearly_naming_the_file(tmp_path):
 
 
 def test_a_lone_chunk_trains_on_the_whole_node(fake_sequence, tmp_path):
-    from pipeline.dag import UnitPlan, share_cpus
+    from pipeline.job import share_cpus
     from pipeline.library import STAGES
 
     cfg = job(fake_sequence, tmp_path)

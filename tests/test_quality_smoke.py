@@ -123,10 +123,9 @@ def test_every_ablation_variant_reaches_the_job_config(tmp_path):
     sys.path.insert(0, str(quality.JOB_SCRIPT.parent))
     import label_sequence
 
-    parser = label_sequence.build_parser()
     for variant in quality.ABLATIONS:
-        args = parser.parse_args(quality.job_args(tmp_path, tmp_path / "store", SMOKE, 0,
-                                                  variant.flags)[1:])
+        args = label_sequence.parse_args(quality.job_args(tmp_path, tmp_path / "store", SMOKE, 0,
+                                                          variant.flags)[1:])
         cfg = label_sequence.job_config(args, str(tmp_path))
         switched_off = {"--no-geometry-filter": cfg.extract.geometry_filter,
                         "--no-view-check": cfg.extract.view_check.enabled,

@@ -2,14 +2,17 @@
 
 The fast tests (default run) train a few dozen steps: losses fall, progress is reported, results
 are deterministic for a seed, an interrupted run resumes from its checkpoint to the same model,
-ablation switches run. The slow test trains the ``tiny`` preset fully and checks the method's
-claims: the moving car's Gaussians open their mask and follow it, road and buildings stay static,
-and rendered semantics on held-out frames beat the noisy 2D labels they were learnt from.
+ablation switches run, a step callback stops training with a finished model, and the trainer
+drives any ``Strategy`` through its hooks alone. The slow test trains the ``tiny`` preset fully
+and checks the method's claims: the moving car's Gaussians open their mask and follow it, road
+and buildings stay static, and rendered semantics on held-out frames beat the noisy 2D labels
+they were learnt from.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
@@ -25,7 +28,8 @@ from splatlabel.semantics import get_source
 from splatlabel.train import diagnostics as D
 from splatlabel.train import get_preset, load_chunk_data, train_chunk
 from splatlabel.train.init import init_model
-from splatlabel.train.trainer import build_views, step_losses
+from splatlabel.train.strategy_base import CHECKPOINT_PREFIX, Strategy
+from splatlabel.train.trainer import PhaseClock, build_views, step_losses
 
 HOLDOUT_EVERY = 5  # frames 2, 7, 12, 17 of 20 are held out from image supervision
 ONE_CAR = dataclasses.replace(URBAN, name="one-car", traffic=TrafficConfig(
@@ -117,6 +121,60 @@ def test_same_seed_same_model_and_resume_matches(one_car, tmp_path):
         assert torch.equal(reference.params[key], resumed.params[key]), key
     path = resumed.save_parquet(tmp_path / "chunk.parquet")
     assert torch.equal(load_parquet(path).params["traj"], resumed.params["traj"])
+
+
+def test_a_step_callback_stops_training_with_a_finished_model(one_car, tmp_path):
+    seq, _ = one_car
+    cfg = smoke_config()
+    data = chunk_data(seq, cfg)
+    stop_at = cfg.checkpoint_every  # the checkpoint then holds the parameters at the stop
+    seen = []
+
+    def stop(step, total, summary):
+        seen.append((step, total, summary is not None))
+        return step + 1 >= stop_at
+
+    clock = PhaseClock()
+    model = train_chunk(data, None, cfg, checkpoint_dir=tmp_path, clock=clock, on_step=stop)
+    total = cfg.optim.steps
+    assert seen == [(s, total, s % cfg.log_every == 0) for s in range(stop_at)]
+    assert clock.steps == stop_at and list(clock.seconds) == ["views", "init", "steps", "lift"]
+    assert model.config.sharpness == cfg.sharpness.at(stop_at, total)
+    assert 0 < model.meta["lifted_share"] <= 1 and len(model.meta["background"]) == 3
+    saved = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert saved["step"] == stop_at
+    for key in PARAM_KEYS:
+        if key != "sem_logits":  # lifting rewrote the semantics after the last step
+            assert torch.equal(model.params[key], saved["params"][key]), key
+
+
+@dataclass
+class RecordingStrategy(Strategy):
+    """No density control; records each hook call as (hook, step, info keys)."""
+
+    calls: list = field(default_factory=list)
+
+    def step_pre_backward(self, model, optimizers, state, step, info):
+        self.calls.append(("pre", step, sorted(info)))
+
+    def step_post_backward(self, model, optimizers, state, step, info, lr):
+        residuals, times = info["residuals"], info["residual_times"]
+        assert residuals.shape == (len(times), 3) and not residuals.requires_grad
+        self.calls.append(("post", step, sorted(info)))
+
+
+def test_the_trainer_drives_any_strategy_through_its_hooks(one_car, tmp_path):
+    seq, _ = one_car
+    cfg = smoke_config(steps=4)
+    cfg.strategy, cfg.checkpoint_every = RecordingStrategy(), 2
+    data = chunk_data(seq, cfg)
+    model = train_chunk(data, None, cfg, checkpoint_dir=tmp_path)
+    post_keys = ["residual_times", "residuals", "sharpness"]
+    assert cfg.strategy.calls == [call for s in range(4)
+                                  for call in (("pre", s, ["sharpness"]), ("post", s, post_keys))]
+    assert len(model) == len(init_model(data, cfg.init, cfg.model_config(), cfg.seed))
+    payload = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert payload["step"] == 4 and not any(k.startswith(CHECKPOINT_PREFIX) for k in payload)
 
 
 @pytest.mark.parametrize("switch", ["hard_labels", "no_virtual_depth", "no_gated_mask",

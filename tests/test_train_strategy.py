@@ -330,3 +330,24 @@ def test_sh_degree_one_is_view_dependent():
     assert torch.allclose(sh_to_rgb(sh, up, 1), torch.full((1, 3), 0.5 + 0.5 * SH_C1))
     assert torch.allclose(sh_to_rgb(sh, down, 1), torch.full((1, 3), 0.5 - 0.5 * SH_C1))
     assert torch.allclose(sh_to_rgb(sh, up, 0), torch.full((1, 3), 0.5))
+
+
+def test_check_sanity_rejects_optimisers_the_ops_cannot_follow():
+    from splatlabel.errors import ConfigError
+    from splatlabel.train import get_preset
+    from splatlabel.train.strategy_base import Strategy
+    from splatlabel.train.trainer import make_optimizers
+
+    model_config = ModelConfig(num_classes=3)
+    model = GaussianModel.from_tensors(
+        {k: torch.zeros((2, *s)) for k, s in param_shapes(model_config).items()}, model_config)
+    optimizers = make_optimizers(model, get_preset("tiny"))
+    for strategy in (Strategy(), MCMCStrategy()):
+        strategy.check_sanity(model, optimizers)
+    missing = {k: o for k, o in optimizers.items() if k != "tau"}
+    with pytest.raises(ConfigError, match="same names"):
+        Strategy().check_sanity(model, missing)
+    shared = optimizers | {"means": torch.optim.Adam([model.params["means"],
+                                                      model.params["tau"]])}
+    with pytest.raises(ConfigError, match="'means'"):
+        Strategy().check_sanity(model, shared)

@@ -179,9 +179,10 @@ def no_output(ctx, inputs):
 
 def test_pictures_unit_runs_after_evaluate_and_is_skipped_on_resume(tiny_sequence, tmp_path):
     from pipeline.config import tiny_job
-    from pipeline.dag import plan_chunk_units, run_job
+    from pipeline.job import run_job
     from pipeline.library import STAGES
     from pipeline.manifest import DONE, SKIPPED
+    from pipeline.plan import plan_chunk_units
     from pipeline.stages import StageSpec
     from pipeline.summary import print_summary
 

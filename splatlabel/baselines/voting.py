@@ -39,16 +39,26 @@ KEY_OFFSET = VOXEL_KEY_OFFSET
 class VotingConfig:
     """Settings of the voting baseline (and of the aggregated-LiDAR occupancy built on it)."""
 
-    voxel_size_m: float = 0.2  # edge of the world voxels that collect votes
-    label_width: int = 640  # soft labels at most this wide (aspect kept; never upsampled)
-    view_stride: int = 1  # take the images of every n-th frame of the window
-    occlusion_margin_m: float = 0.5  # a voxel is unoccluded if depth <= seen depth + this
-    densify_kernel_deg: tuple[float, float] = DENSIFY_KERNEL_DEG  # depth-map min filter, degrees
-    min_depth_m: float = 0.5  # voxels nearer than this to the camera plane do not vote
-    max_range_m: float = 60.0  # voxels farther than this from the camera do not vote
-    min_probability: float = 1e-3  # probabilities are clipped to this before the log
-    normalise_by_views: bool = True  # posterior from mean (not summed) log-probabilities
-    reject_free_space: bool = True  # no vote from views that see through the voxel (it moved)
+    voxel_size_m: float = 0.2
+    """Edge of the world voxels that collect votes."""
+    label_width: int = 640
+    """Soft labels at most this wide (aspect kept; never upsampled)."""
+    view_stride: int = 1
+    """Take the images of every n-th frame of the window."""
+    occlusion_margin_m: float = 0.5
+    """A voxel is unoccluded if depth <= seen depth + this."""
+    densify_kernel_deg: tuple[float, float] = DENSIFY_KERNEL_DEG
+    """Depth-map min filter, degrees."""
+    min_depth_m: float = 0.5
+    """Voxels nearer than this to the camera plane do not vote."""
+    max_range_m: float = 60.0
+    """Voxels farther than this from the camera do not vote."""
+    min_probability: float = 1e-3
+    """Probabilities are clipped to this before the log."""
+    normalise_by_views: bool = True
+    """Posterior from mean (not summed) log-probabilities."""
+    reject_free_space: bool = True
+    """No vote from views that see through the voxel (it moved)."""
 
 
 @dataclass

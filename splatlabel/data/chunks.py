@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from splatlabel.errors import ConfigError
+from splatlabel.utils.configtree import require
 
 TIME_TOLERANCE_S = (
     1e-6  # timestamps this close to a chunk's end still belong to it (float rounding)
@@ -31,9 +32,21 @@ TIME_TOLERANCE_S = (
 class ChunkConfig:
     """How a sequence is cut into chunks."""
 
-    length_s: float = 20.0  # target chunk duration, seconds
-    overlap_frames: int = 10  # frames shared by consecutive chunks (for stitching)
-    min_tail_fraction: float = 0.5  # a remainder shorter than this x length_s joins the last chunk
+    length_s: float = 20.0
+    """Target chunk duration, seconds."""
+    overlap_frames: int = 10
+    """Frames shared by consecutive chunks (for stitching)."""
+    min_tail_fraction: float = 0.5
+    """A remainder shorter than this x length_s joins the last chunk."""
+
+    def validate(self, where: str) -> None:
+        """Raise ConfigError on settings `split_chunks` refuses, naming the field's path."""
+        require(_is_number(self.length_s) and math.isfinite(self.length_s) and self.length_s > 0,
+                where, "length_s", "must be > 0 s", self.length_s)
+        require(self.overlap_frames >= 0, where, "overlap_frames", "must be >= 0 frames",
+                self.overlap_frames)
+        require(0.0 <= self.min_tail_fraction <= 1.0, where, "min_tail_fraction",
+                "must lie in [0, 1]", self.min_tail_fraction)
 
 
 @dataclass(frozen=True, eq=False)

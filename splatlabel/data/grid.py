@@ -16,9 +16,12 @@ import numpy as np
 class VoxelGrid:
     """An axis-aligned voxel grid: voxel (i, j, k) spans origin + [i, i+1) * voxel_size, ..."""
 
-    origin: tuple[float, float, float]  # metres, the low corner of voxel (0, 0, 0)
-    voxel_size: float  # metres, edge length of a cubic voxel
-    dims: tuple[int, int, int]  # voxel counts along x, y, z
+    origin: tuple[float, float, float]
+    """Metres, the low corner of voxel (0, 0, 0)."""
+    voxel_size: float
+    """Metres, edge length of a cubic voxel."""
+    dims: tuple[int, int, int]
+    """Voxel counts along x, y, z."""
 
     @property
     def extent(self) -> np.ndarray:

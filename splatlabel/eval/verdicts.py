@@ -288,7 +288,7 @@ def no_scene_worse_check(scenes: Mapping[str, SceneRuns]) -> TargetCheck:
 
 def synthetic_target_checks(scenes: Mapping[str, SceneRuns], verdicts: Sequence[dict],
                             rows: Sequence[dict], t: SyntheticTargets) -> list[TargetCheck]:
-    """Issue 9's targets on suite means (SplatLabel's full run against the voting baseline)."""
+    """The synthetic targets on suite means (SplatLabel's full run against the voting baseline)."""
     sl, vote = paired_means(scenes, "trail fraction")
     trails = TargetCheck(f"trail fraction near zero (≤ {t.trail_fraction_max})", sl, vote, None,
                          None if sl is None else sl <= t.trail_fraction_max)

@@ -47,25 +47,41 @@ BELOW_ONE = np.float32(0.999)  # probability cap: a completed point stays below 
 class CompletionConfig:
     """Geometric completion of points no camera saw (see the module docstring)."""
 
-    enabled: bool = True  # False: such points keep the Gaussians' nearest-informed fallback
-    voxel_size: float = 0.1  # metres, voxels of the accumulated returns the classifier labels
-    ground_cell: float = 1.0  # metres, XY cell of the local ground height
-    ground_percentile: float = 5.0  # percentile of a cell's heights taken as its ground
-    radii: tuple[float, ...] = (0.5, 1.5)  # metres, neighbourhoods of the shape features
-    neighbours: int = 16  # returns in each neighbourhood
-    cloud_stride: int = 3  # every n-th accumulated return makes the neighbourhood cloud
-    hidden: int = 64  # width of the classifier's two hidden layers
-    steps: int = 300  # Adam steps of the classifier
-    batch: int = 8192  # labelled points per step
-    learning_rate: float = 1e-2  # Adam's step size
-    max_train_points: int = 400_000  # labelled points kept for fitting (a seeded subset)
-    min_train_points: int = 1000  # fewer labelled points: no completion (nothing to learn from)
-    seed: int = 0  # seeds the subset, the initial weights and the batches
-    confidence_scale: float = 0.5  # a completed point's confidence = this x the classifier's
-    # probability: ranked among the camera-seen points by it, not all after them
-    moving_share_max: float = 1.0  # a point whose Gaussian vote is more than this share from
-    # moving Gaussians keeps their class (the 4D model tracks it, static geometry cannot know
-    # it); 1 keeps none, as the published figures were measured, 0.5 is the measured option
+    enabled: bool = True
+    """False: such points keep the Gaussians' nearest-informed fallback."""
+    voxel_size: float = 0.1
+    """Metres, voxels of the accumulated returns the classifier labels."""
+    ground_cell: float = 1.0
+    """Metres, XY cell of the local ground height."""
+    ground_percentile: float = 5.0
+    """Percentile of a cell's heights taken as its ground."""
+    radii: tuple[float, ...] = (0.5, 1.5)
+    """Metres, neighbourhoods of the shape features."""
+    neighbours: int = 16
+    """Returns in each neighbourhood."""
+    cloud_stride: int = 3
+    """Every n-th accumulated return makes the neighbourhood cloud."""
+    hidden: int = 64
+    """Width of the classifier's two hidden layers."""
+    steps: int = 300
+    """Adam steps of the classifier."""
+    batch: int = 8192
+    """Labelled points per step."""
+    learning_rate: float = 1e-2
+    """Adam's step size."""
+    max_train_points: int = 400_000
+    """Labelled points kept for fitting (a seeded subset)."""
+    min_train_points: int = 1000
+    """Fewer labelled points: no completion (nothing to learn from)."""
+    seed: int = 0
+    """Seeds the subset, the initial weights and the batches."""
+    confidence_scale: float = 0.5
+    """A completed point's confidence = this x the classifier's probability: ranked among the
+    camera-seen points by it, not all after them."""
+    moving_share_max: float = 1.0
+    """A point whose Gaussian vote is more than this share from moving Gaussians keeps their class
+    (the 4D model tracks it, static geometry cannot know it); 1 keeps none, as the published figures
+    were measured, 0.5 is the measured option."""
 
 
 def cell_keys(xy: np.ndarray, cell: float, offset: tuple[int, int] = (0, 0)) -> np.ndarray:

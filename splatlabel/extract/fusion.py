@@ -25,11 +25,15 @@ import numpy as np
 class ViewFusionConfig:
     """Product of the Gaussians' and the views' distributions where a view saw the point."""
 
-    enabled: bool = True  # False: the Gaussians' vote labels, the views only rank (view check)
-    gaussian_weight: float = 0.5  # w in p_g^w · p_v^(1-w); chosen leave-one-sequence-out on
-    # the real sequences (benchmarks/loso.py)
-    top_k: int = 3  # the views' most probable classes kept per point (in the store's views unit)
-    min_probability: float = 1e-4  # both distributions are clipped to this before the log
+    enabled: bool = True
+    """False: the Gaussians' vote labels, the views only rank (view check)."""
+    gaussian_weight: float = 0.5
+    """w in p_g^w · p_v^(1-w); chosen leave-one-sequence-out on the real sequences
+    (benchmarks/loso.py)."""
+    top_k: int = 3
+    """The views' most probable classes kept per point (in the store's views unit)."""
+    min_probability: float = 1e-4
+    """Both distributions are clipped to this before the log."""
 
 
 def view_distribution(classes: np.ndarray, probs: np.ndarray, num_classes: int) -> np.ndarray:

@@ -22,14 +22,20 @@ class FreeSpaceConfig:
     """How a sweep's rays tell what it saw through: carried returns it saw through are dropped
     (`splatlabel.extract.carry`), moving LiDAR points are found (`splatlabel.train.motion`)."""
 
-    margin: float = 0.3  # metres a carried return must lie in front of its ray's nearest return
-    azimuth_res_deg: float = 0.2  # ray-bin width (a 1800-step spinning LiDAR's spacing)
-    elevation_res_deg: float = 0.4  # ray-bin height (about a 64-beam sensor's spacing)
-    window: int = 3  # odd; bins around a ray whose nearest return also stops it (grazed edges)
-    transient_sweeps: int = 2  # a still owner's return this many other sweeps saw through is
-    # transient (a moving actor's), kept in its own frame only; 2 tolerates one stray ray
-    sweep_window: int = 20  # frames either side whose sweeps count (cost linear in the
-    # chunk's length instead of quadratic; a narrower window carves less of what actors leave)
+    margin: float = 0.3
+    """Metres a carried return must lie in front of its ray's nearest return."""
+    azimuth_res_deg: float = 0.2
+    """Ray-bin width (a 1800-step spinning LiDAR's spacing)."""
+    elevation_res_deg: float = 0.4
+    """Ray-bin height (about a 64-beam sensor's spacing)."""
+    window: int = 3
+    """Odd; bins around a ray whose nearest return also stops it (grazed edges)."""
+    transient_sweeps: int = 2
+    """A still owner's return this many other sweeps saw through is transient (a moving actor's),
+    kept in its own frame only; 2 tolerates one stray ray."""
+    sweep_window: int = 20
+    """Frames either side whose sweeps count (cost linear in the chunk's length instead of
+    quadratic; a narrower window carves less of what actors leave)."""
 
 
 @dataclass(frozen=True)

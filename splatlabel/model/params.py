@@ -30,12 +30,16 @@ from splatlabel.classes import NUM_CLASSES
 from splatlabel.errors import ConfigError
 from splatlabel.model import temporal
 from splatlabel.model.state import GaussianFrameState
-from splatlabel.utils.configtree import DERIVED
+from splatlabel.utils.configtree import DERIVED, require
 
 # Zeroth and first order real spherical-harmonic constants (the 3DGS convention).
 SH_C0 = 0.28209479177387814
 SH_C1 = 0.4886025119029199
 MAX_SH_DEGREE = 1
+
+# Where a ModelConfig sits in a job's tree (`pipeline.job_tree.JobConfig.train.model`): its checks
+# run when it is built, and their errors name the fields' paths from there.
+MODEL_PATH = "train.model"
 
 PARAM_KEYS = ("means", "log_scales", "quats", "opacity_logit", "sh", "sem_logits", "tau",
               "log_lifespan", "mask_logit", "traj")
@@ -45,25 +49,35 @@ PARAM_KEYS = ("means", "log_scales", "quats", "opacity_logit", "sh", "sem_logits
 class ModelConfig:
     """Shape and temporal behaviour of the Gaussians (stored with the model)."""
 
-    sh_degree: int = 0  # colour SH degree (0 = view-independent RGB; at most MAX_SH_DEGREE)
-    poly_degree: int = 2  # polynomial degree P of the dual deformation kernel
-    fourier_degree: int = 2  # Fourier degree F of the dual deformation kernel
-    num_classes: int = NUM_CLASSES  # K semantic classes distilled
+    sh_degree: int = 0
+    """Colour SH degree (0 = view-independent RGB; at most MAX_SH_DEGREE)."""
+    poly_degree: int = 2
+    """Polynomial degree P of the dual deformation kernel."""
+    fourier_degree: int = 2
+    """Fourier degree F of the dual deformation kernel."""
+    num_classes: int = NUM_CLASSES
+    """K semantic classes distilled."""
     # training sets the next three from its ablation switches and sharpness schedule
     # (TrainConfig.model_config), so a training config does not list them
     gated_mask: bool = field(default=True, metadata={DERIVED: "train.ablation.no_gated_mask"})
-    # False = ablation "no_gated_mask": deformation applies to all
+    """False = ablation "no_gated_mask": deformation applies to all."""
     coupled_lifespan: bool = field(default=True,
                                    metadata={DERIVED: "train.ablation.no_coupled_lifespan"})
-    # False = ablation "no_coupled_lifespan": L_eff = L_base
+    """False = ablation "no_coupled_lifespan": L_eff = L_base."""
     sharpness: float = field(default=20.0, metadata={DERIVED: "train.sharpness.k_end"})
-    # existence sharpness k used by state_at (the trainer's final k)
+    """Existence sharpness k used by state_at (the trainer's final k)."""
 
     def __post_init__(self) -> None:
-        if not 0 <= self.sh_degree <= MAX_SH_DEGREE:
-            raise ConfigError(f"sh_degree must be in 0..{MAX_SH_DEGREE}, got {self.sh_degree}")
-        if self.poly_degree < 0 or self.fourier_degree < 0 or self.num_classes < 1:
-            raise ConfigError("poly_degree/fourier_degree must be >= 0 and num_classes >= 1")
+        self.validate(MODEL_PATH)
+
+    def validate(self, where: str) -> None:
+        """Raise ConfigError on degrees or a class count no model can have, naming the field's
+        path."""
+        require(0 <= self.sh_degree <= MAX_SH_DEGREE, where, "sh_degree",
+                f"must be in 0..{MAX_SH_DEGREE}", self.sh_degree)
+        for name in ("poly_degree", "fourier_degree"):
+            require(getattr(self, name) >= 0, where, name, "must be >= 0", getattr(self, name))
+        require(self.num_classes >= 1, where, "num_classes", "must be >= 1", self.num_classes)
 
     @property
     def basis_size(self) -> int:

@@ -105,10 +105,14 @@ def position_at(base: Tensor, coeffs: Tensor, mask: Tensor, tau: Tensor, t: Tens
 class SharpnessSchedule:
     """Progressive sharpness k of the existence activation: smooth early, box-car late."""
 
-    k_start: float = 2.0  # k at the first step (soft window, temporal gradients flow freely)
-    k_end: float = 20.0  # k from the end of the ramp on (near box-car window)
-    ramp_start: float = 0.1  # fraction of training where k starts to rise
-    ramp_end: float = 0.8  # fraction of training where k reaches k_end
+    k_start: float = 2.0
+    """k at the first step (soft window, temporal gradients flow freely)."""
+    k_end: float = 20.0
+    """k from the end of the ramp on (near box-car window)."""
+    ramp_start: float = 0.1
+    """Fraction of training where k starts to rise."""
+    ramp_end: float = 0.8
+    """Fraction of training where k reaches k_end."""
 
     def at(self, step: int, total_steps: int) -> float:
         """k at ``step`` of ``total_steps``, rising geometrically between the ramp bounds."""

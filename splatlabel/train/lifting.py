@@ -27,9 +27,12 @@ from splatlabel.render import rasterize
 class LiftConfig:
     """Post-training semantic lifting (see the module docstring)."""
 
-    enabled: bool = True  # False keeps the trained semantic logits as they are
-    min_weight: float = 1e-3  # total compositing weight below which a Gaussian keeps its logits
-    min_prob: float = 1e-4  # probabilities are floored here before the log (finite logits)
+    enabled: bool = True
+    """False keeps the trained semantic logits as they are."""
+    min_weight: float = 1e-3
+    """Total compositing weight below which a Gaussian keeps its logits."""
+    min_prob: float = 1e-4
+    """Probabilities are floored here before the log (finite logits)."""
 
 
 def accumulate_label_weights(model: GaussianModel, views, sharpness: float,

@@ -45,30 +45,50 @@ _FRAME_CELL_GAP = 4
 class MotionInitConfig:
     """Switch and thresholds of the motion-aware initialisation (``splatlabel.train.motion``)."""
 
-    enabled: bool = False  # find moving LiDAR clusters and start them as moving Gaussians
-    free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)  # range images whose
-    # rays test whether a place was empty at another sweep's time
-    min_free_frames: int = 3  # other sweeps that must see through a point for it to be dynamic
-    # (fewer let many more static points through, at no gain in recall)
-    ground_cell: float = 1.0  # m, cells of the ground height map (lowest point, 3x3-dilated)
-    ground_clearance: float = 0.3  # m, points this close above the ground are never dynamic
-    cluster_radius: float = 1.0  # m, dynamic points this close join one cluster
-    min_cluster_points: int = 15  # smaller clusters are ignored
-    max_speed: float = 4.0  # m per frame, largest centroid step linked into a track
-    max_skip: int = 1  # frames a track may miss between two of its clusters
-    min_track_frames: int = 4  # shorter tracks are ignored
-    min_speed: float = 0.05  # m per frame, slower tracks are left static (walkers: 0.08-0.17)
-    refine_step: float = 0.1  # first step of the velocity refinement, share of the speed
-    refine_tolerance: float = 0.002  # m per frame, the refinement stops below this step
-    refine_cap: float = 0.2  # m, point distances are capped here (parts seen in one frame only)
-    refine_max_points: int = 20_000  # points of a track the refinement aligns (evenly strided)
-    fit_degree: int = 1  # polynomial degree of the fitted path (≤ the model's poly_degree)
-    planar: bool = True  # fit horizontal motion only (a partial view's centroid drifts in z)
-    absorb_radius: float = 0.5  # m, dynamic points this close to the moved track cloud join it
-    absorb_frames: int = 6  # frames beyond a track's span whose points it may absorb (the
-    # fitted path is not extrapolated far)
-    mask_logit: float = 3.0  # initial mask logit of track Gaussians (M ≈ 0.95, open)
-    lifespan_margin: float = 1.0  # frames added on each side of the track's window
+    enabled: bool = True
+    """Find moving LiDAR clusters and start them as moving Gaussians."""
+    free_space: FreeSpaceConfig = field(default_factory=FreeSpaceConfig)
+    """Range images whose rays test whether a place was empty at another sweep's time."""
+    min_free_frames: int = 3
+    """Other sweeps that must see through a point for it to be dynamic (fewer let many more static
+    points through, at no gain in recall)."""
+    ground_cell: float = 1.0
+    """m, cells of the ground height map (lowest point, 3x3-dilated)."""
+    ground_clearance: float = 0.3
+    """m, points this close above the ground are never dynamic."""
+    cluster_radius: float = 1.0
+    """m, dynamic points this close join one cluster."""
+    min_cluster_points: int = 15
+    """Smaller clusters are ignored."""
+    max_speed: float = 4.0
+    """m per frame, largest centroid step linked into a track."""
+    max_skip: int = 1
+    """Frames a track may miss between two of its clusters."""
+    min_track_frames: int = 4
+    """Shorter tracks are ignored."""
+    min_speed: float = 0.05
+    """m per frame, slower tracks are left static (walkers: 0.08-0.17)."""
+    refine_step: float = 0.1
+    """First step of the velocity refinement, share of the speed."""
+    refine_tolerance: float = 0.002
+    """m per frame, the refinement stops below this step."""
+    refine_cap: float = 0.2
+    """m, point distances are capped here (parts seen in one frame only)."""
+    refine_max_points: int = 20_000
+    """Points of a track the refinement aligns (evenly strided)."""
+    fit_degree: int = 1
+    """Polynomial degree of the fitted path (≤ the model's poly_degree)."""
+    planar: bool = True
+    """Fit horizontal motion only (a partial view's centroid drifts in z)."""
+    absorb_radius: float = 0.5
+    """m, dynamic points this close to the moved track cloud join it."""
+    absorb_frames: int = 6
+    """Frames beyond a track's span whose points it may absorb (the fitted path is not extrapolated
+    far)."""
+    mask_logit: float = 3.0
+    """Initial mask logit of track Gaussians (M ≈ 0.95, open)."""
+    lifespan_margin: float = 1.0
+    """Frames added on each side of the track's window."""
 
 
 def neighbour_cells(unique: np.ndarray, cells: np.ndarray, offsets: np.ndarray):

@@ -159,11 +159,16 @@ def sample_add(model: GaussianModel, optimizers: Optimizers, source: Tensor, bin
 class SpawnConfig:
     """Parameters of Gaussians created from LiDAR points (initialisation, geometry spawns)."""
 
-    scale: float = 0.2  # m, initial standard deviation when no neighbour distance is known
-    opacity: float = 0.5  # initial base opacity
-    lifespan: float = 0.2  # initial base lifespan L_base (only matters once the mask opens)
-    mask_logit: float = -3.0  # initial deformation-mask logit: closed (static), M ≈ 0.05
-    gray: float = 0.5  # colour where no image sees the point
+    scale: float = 0.2
+    """m, initial standard deviation when no neighbour distance is known."""
+    opacity: float = 0.5
+    """Initial base opacity."""
+    lifespan: float = 0.2
+    """Initial base lifespan L_base (only matters once the mask opens)."""
+    mask_logit: float = -3.0
+    """Initial deformation-mask logit: closed (static), M ≈ 0.05."""
+    gray: float = 0.5
+    """Colour where no image sees the point."""
 
 
 def fresh_rows(positions: Tensor, times: Tensor, model: GaussianModel, spawn: SpawnConfig,

@@ -1,4 +1,4 @@
-"""Density control of the 4D Gaussians as a strategy object with hooks the trainer calls.
+"""Density control of the 4D Gaussians: ``MCMCStrategy``, a ``Strategy`` (strategy_base.py).
 
 Built on 3DGS-MCMC (Kheradmand et al. 2024): dead Gaussians are relocated onto live ones with the
 opacity/scale correction (``ops.relocation_correction``), the count grows by births up to a cap,
@@ -7,14 +7,15 @@ and SGLD noise shaped by each covariance pushes faint Gaussians around. Temporal
 * "dead" means base opacity × max over the chunk's frame times of α_t below ``min_opacity`` (an
   opaque Gaussian that exists at no frame is dead), or L_eff below ``min_lifespan``;
 * geometry-guided sampling: a share of every relocation/birth is placed at LiDAR points that no
-  live Gaussian covers at that point's time, or at pixels with a large depth residual (which the
-  trainer reports through ``observe_residuals``);
+  live Gaussian covers at that point's time, or at pixels with a large depth residual (the
+  trainer passes each step's in ``info["residuals"]``);
 * dynamic-weighted relocation: live sources are drawn with probability ∝ opacity · (1 + w·M);
 * temporal exploration (perturb τ with exact compensation) and spatiotemporal cloning of dynamic
   Gaussians with long windows.
 
 Hook order per step (as in gsplat): ``step_pre_backward`` before ``loss.backward()``,
-``step_post_backward`` after ``optimizer.step()``.
+``step_post_backward`` after ``optimizer.step()``; the latter first records the step's depth
+residuals, then refines, so a refinement at step s may place Gaussians at step s's residuals.
 """
 
 from __future__ import annotations
@@ -28,42 +29,72 @@ from torch import Tensor
 from splatlabel.model import temporal
 from splatlabel.model.params import GaussianModel
 from splatlabel.train import ops
+from splatlabel.train.strategy_base import Strategy
 
 # Largest number of copies one relocation may make of a single source (binomial table size).
 MAX_COPIES = 51
+# State tensors a checkpoint keeps: the residual buffer. LiDAR, frame times and the binomial
+# table are rebuilt from the chunk on resume.
+RESUMED_TENSORS = ("residual_points", "residual_times")
 
 
 @dataclass
-class MCMCStrategy:
+class MCMCStrategy(Strategy):
     """3DGS-MCMC density control with temporal existence, geometry and motion priors."""
 
-    cap_max: int = 1_000_000  # most Gaussians ever (growth stops here)
-    growth_rate: float = 0.05  # births per refinement as a fraction of the current count
-    refine_start_iter: int = 500  # first step that relocates/grows
-    refine_stop_iter: int = 25_000  # no relocation/growth from this step on
-    refine_every: int = 100  # steps between refinements
-    min_opacity: float = 0.005  # dead below this visibility (opacity · max_t α_t)
-    min_lifespan: float = 0.02  # dead below this effective lifespan (fraction of the chunk)
-    noise_lr: float = 5e5  # SGLD noise scale, multiplied by the position learning rate
-    noise_sharpness: float = 100.0  # steepness of the faintness gate of the noise
-    noise_threshold: float = 0.005  # visibility where the noise gate is one half
-    dynamic_weight: float = 2.0  # w in p(source) ∝ opacity · (1 + w·M)
-    geometry_fraction: float = 0.3  # share of relocations/births placed at LiDAR candidates
-    geometry_samples: int = 2048  # LiDAR points tested for coverage per refinement
-    geometry_frames: int = 4  # frames those points are drawn from (one model evaluation each)
-    coverage_radius: float = 0.4  # m: a LiDAR point with no live Gaussian this close is uncovered
-    max_residual_points: int = 4096  # depth-residual candidates kept between refinements
-    # Geometry spawns fill LiDAR returns no Gaussian explains at their time, often a moving actor:
-    # they start undecided (mask logit 0, M = 0.5) and the mask losses settle them.
+    cap_max: int = 1_000_000
+    """Most Gaussians ever (growth stops here)."""
+    growth_rate: float = 0.05
+    """Births per refinement as a fraction of the current count."""
+    refine_start_iter: int = 500
+    """First step that relocates/grows."""
+    refine_stop_iter: int = 25_000
+    """No relocation/growth from this step on."""
+    refine_every: int = 100
+    """Steps between refinements."""
+    min_opacity: float = 0.005
+    """Dead below this visibility (opacity · max_t α_t)."""
+    min_lifespan: float = 0.02
+    """Dead below this effective lifespan (fraction of the chunk)."""
+    noise_lr: float = 5e3
+    """SGLD noise scale, multiplied by the position learning rate. Not 3DGS-MCMC's 5e5, which is for
+    scenes normalised to unit size: here the noise is shaped by covariances in square metres, and at
+    5e5 faint Gaussians jump metres per step."""
+    noise_sharpness: float = 100.0
+    """Steepness of the faintness gate of the noise."""
+    noise_threshold: float = 0.005
+    """Visibility where the noise gate is one half."""
+    dynamic_weight: float = 2.0
+    """w in p(source) ∝ opacity · (1 + w·M)."""
+    geometry_fraction: float = 0.3
+    """Share of relocations/births placed at LiDAR candidates."""
+    geometry_samples: int = 2048
+    """LiDAR points tested for coverage per refinement."""
+    geometry_frames: int = 4
+    """Frames those points are drawn from (one model evaluation each)."""
+    coverage_radius: float = 0.4
+    """m: a LiDAR point with no live Gaussian this close is uncovered."""
+    max_residual_points: int = 4096
+    """Depth-residual candidates kept between refinements."""
     spawn: ops.SpawnConfig = field(default_factory=lambda: ops.SpawnConfig(mask_logit=0.0))
-    explore_every: int = 200  # steps between temporal explorations (0 = never)
-    explore_std: float = 0.05  # std of the τ perturbation (normalised time)
-    explore_min_mask: float = 0.5  # only Gaussians with M above this explore / clone
-    clone_every: int = 500  # steps between spatiotemporal clonings (0 = never)
-    clone_min_lifespan: float = 0.3  # only windows longer than this are split
-    clone_fraction: float = 0.05  # share of eligible Gaussians cloned each time
-    clone_segments: int = 2  # pieces each cloned window is split into
-    verbose: bool = False  # print counts at each refinement
+    """Geometry spawns fill LiDAR returns no Gaussian explains at their time, often a moving actor:
+    they start undecided (mask logit 0, M = 0.5) and the mask losses settle them."""
+    explore_every: int = 200
+    """Steps between temporal explorations (0 = never)."""
+    explore_std: float = 0.05
+    """Std of the τ perturbation (normalised time)."""
+    explore_min_mask: float = 0.5
+    """Only Gaussians with M above this explore / clone."""
+    clone_every: int = 500
+    """Steps between spatiotemporal clonings (0 = never)."""
+    clone_min_lifespan: float = 0.3
+    """Only windows longer than this are split."""
+    clone_fraction: float = 0.05
+    """Share of eligible Gaussians cloned each time."""
+    clone_segments: int = 2
+    """Pieces each cloned window is split into."""
+    verbose: bool = False
+    """Print counts at each refinement."""
 
     def initialize_state(self, frame_times: Tensor, lidar_points: Tensor, lidar_times: Tensor,
                          seed: int = 0) -> dict[str, Any]:
@@ -78,8 +109,20 @@ class MCMCStrategy:
                 "residual_points": lidar_points[:0], "residual_times": lidar_times[:0],
                 "generator": torch.Generator().manual_seed(seed), "last": {}}
 
-    def observe_residuals(self, state: dict[str, Any], points: Tensor, times: Tensor) -> None:
-        """Record world points [M, 3] at times [M] where rendered depth disagrees with LiDAR."""
+    def checkpoint_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """The generator's state and the residual buffer (see ``RESUMED_TENSORS``)."""
+        return {"generator": state["generator"].get_state(),
+                "tensors": {key: state[key].cpu() for key in RESUMED_TENSORS}}
+
+    def restore_state(self, state: dict[str, Any], saved: dict[str, Any],
+                      device: torch.device) -> None:
+        for key, value in saved["tensors"].items():
+            state[key] = value.to(device)
+        state["generator"].set_state(saved["generator"])
+
+    def record_residuals(self, state: dict[str, Any], points: Tensor, times: Tensor) -> None:
+        """Keep world points [M, 3] at times [M] where rendered depth disagrees with LiDAR (the
+        newest max_residual_points of them)."""
         pts = torch.cat([state["residual_points"], points.detach()])[-self.max_residual_points:]
         state["residual_points"] = pts
         state["residual_times"] = torch.cat([state["residual_times"], times.detach()])[
@@ -92,7 +135,10 @@ class MCMCStrategy:
     def step_post_backward(self, model: GaussianModel, optimizers: ops.Optimizers,
                            state: dict[str, Any], step: int, info: dict[str, Any],
                            lr: float) -> None:
-        """Refine (relocate + grow), explore/clone in time, then inject SGLD noise."""
+        """Record the step's depth residuals, refine (relocate + grow), explore/clone in time,
+        then inject SGLD noise."""
+        if "residuals" in info:
+            self.record_residuals(state, info["residuals"], info["residual_times"])
         sharpness = float(info.get("sharpness", model.config.sharpness))
         in_window = self.refine_start_iter <= step < self.refine_stop_iter
         if in_window and step % self.refine_every == 0:

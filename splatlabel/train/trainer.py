@@ -3,8 +3,10 @@
 Each step samples one (frame, camera) view of the training frames, renders colour + semantics +
 depth with ``splatlabel.render.rasterize`` at the frame's normalised time, adds virtual 360° depth
 views of the same frame, steps one Adam per parameter group, keeps τ in [0, 1] and calls the
-density-control strategy. Deterministic for ``config.seed``; with ``checkpoint_dir`` it writes
-``checkpoint.pt`` every ``config.checkpoint_every`` steps and resumes from it when present.
+density-control strategy's hooks (``splatlabel.train.strategy_base``). Deterministic for
+``config.seed``; with ``checkpoint_dir`` it writes ``checkpoint.pt`` every
+``config.checkpoint_every`` steps and resumes from it when present. A step callback
+(``splatlabel.train.callbacks``) may stop it early.
 """
 
 from __future__ import annotations
@@ -23,17 +25,18 @@ from splatlabel.errors import ConfigError
 from splatlabel.model.params import GaussianModel, ModelConfig
 from splatlabel.render import rasterize
 from splatlabel.train import losses as L
+from splatlabel.train.callbacks import StepCallback
 from splatlabel.train.config import TrainConfig
 from splatlabel.train.data import ChunkData
 from splatlabel.train.init import init_model
 from splatlabel.train.lifting import lift_semantics
+from splatlabel.train.strategy_base import CHECKPOINT_PREFIX, Strategy
 from splatlabel.train.virtual import PinholeView, sparse_depth, virtual_rig
 from splatlabel.utils.device import resolve_device
 
 log = logging.getLogger(__name__)
 Progress = Callable[[int, int, dict[str, float]], None]
 CHECKPOINT_NAME = "checkpoint.pt"
-RESUMED_STRATEGY_KEYS = ("residual_points", "residual_times")
 # Depth-residual pixels reported to the strategy per view (keeps its buffer fresh and small).
 RESIDUALS_PER_VIEW = 64
 RESIDUAL_MIN_ALPHA = 0.5  # a LiDAR pixel rendered less opaque than this has no surface
@@ -212,18 +215,28 @@ def _summarise(terms: dict[str, Tensor]) -> dict[str, float]:
     return out
 
 
-def _checkpoint_payload(step: int, model: GaussianModel, optimizers: dict, background: Tensor,
-                        bg_optimizer: torch.optim.Optimizer, generator: torch.Generator,
-                        strategy_state: dict) -> dict:
-    # LiDAR, frame times and the binomial table are rebuilt on resume; only the buffers persist.
-    tensors = {k: strategy_state[k] for k in RESUMED_STRATEGY_KEYS}
+@dataclass
+class TrainingRun:
+    """What the steps change: the model, its optimisers, the background, the random states."""
+
+    model: GaussianModel  # the chunk's Gaussians
+    optimizers: dict[str, torch.optim.Adam]  # one per parameter group (make_optimizers)
+    background: Tensor  # [3] learnt background colour (a Parameter)
+    bg_optimizer: torch.optim.Optimizer  # Adam of the background
+    strategy_state: dict  # what config.strategy.initialize_state returned, updated per step
+    generator: torch.Generator  # view sampling and residual picks
+    start: int  # first step to run: 0, or the resumed checkpoint's step
+
+
+def _checkpoint_payload(step: int, run: TrainingRun, strategy: Strategy) -> dict:
+    model = run.model
+    saved = strategy.checkpoint_state(run.strategy_state)
     return {"step": step, "params": {k: v.detach().cpu() for k, v in model.params.items()},
             "config": model.config_dict(), "meta": model.meta,
-            "optimizers": {k: o.state_dict() for k, o in optimizers.items()},
-            "background": background.detach().cpu(), "bg_optimizer": bg_optimizer.state_dict(),
-            "generator": generator.get_state(),
-            "strategy_generator": strategy_state["generator"].get_state(),
-            "strategy_tensors": {k: v.cpu() for k, v in tensors.items()}}
+            "optimizers": {k: o.state_dict() for k, o in run.optimizers.items()},
+            "background": run.background.detach().cpu(),
+            "bg_optimizer": run.bg_optimizer.state_dict(), "generator": run.generator.get_state(),
+            **{CHECKPOINT_PREFIX + key: value for key, value in saved.items()}}
 
 
 def save_checkpoint(directory: Path, payload: dict) -> None:
@@ -243,15 +256,15 @@ def _restore(payload: dict, device: torch.device, config: TrainConfig, strategy_
     background = torch.nn.Parameter(payload["background"].to(device))
     bg_optimizer = torch.optim.Adam([background], lr=config.optim.background_lr)
     bg_optimizer.load_state_dict(payload["bg_optimizer"])
-    for key, value in payload["strategy_tensors"].items():
-        strategy_state[key] = value.to(device)
-    strategy_state["generator"].set_state(payload["strategy_generator"])
+    saved = {key[len(CHECKPOINT_PREFIX):]: value for key, value in payload.items()
+             if key.startswith(CHECKPOINT_PREFIX)}
+    config.strategy.restore_state(strategy_state, saved, device)
     return model, optimizers, background, bg_optimizer
 
 
 def _setup(data: ChunkData, config: TrainConfig, device: torch.device, views: Views,
-           checkpoint_dir: Path | None):
-    """Fresh or resumed (model, optimizers, background, bg optimiser, strategy state, start)."""
+           checkpoint_dir: Path | None) -> TrainingRun:
+    """A fresh run, or the one resumed from ``checkpoint_dir``'s checkpoint when present."""
     points, frame_index = data.world_points()
     strategy_state = config.strategy.initialize_state(
         views.times, torch.from_numpy(points).to(device),
@@ -262,30 +275,74 @@ def _setup(data: ChunkData, config: TrainConfig, device: torch.device, views: Vi
         payload = torch.load(path, map_location="cpu", weights_only=False)
         generator.set_state(payload["generator"])
         restored = _restore(payload, device, config, strategy_state)
-        return (*restored, strategy_state, generator, int(payload["step"]))
+        return TrainingRun(*restored, strategy_state, generator, int(payload["step"]))
     model = init_model(data, config.init, config.model_config(), config.seed, device)
     model.meta.update({"frames": [int(i) for i in data.frames],
                        "times": [float(t) for t in data.times], "seed": config.seed,
                        "steps": config.optim.steps})
     background = torch.nn.Parameter(torch.full((3,), 0.5, device=device))
     bg_optimizer = torch.optim.Adam([background], lr=config.optim.background_lr)
-    return (model, make_optimizers(model, config), background, bg_optimizer, strategy_state,
-            generator, 0)
+    return TrainingRun(model, make_optimizers(model, config), background, bg_optimizer,
+                       strategy_state, generator, 0)
 
 
-def train_chunk(chunk_data: ChunkData, semantics=None, config: TrainConfig | None = None, *,
-                progress: Progress | None = None, checkpoint_dir: str | Path | None = None,
-                clock: PhaseClock | None = None,
-                on_checkpoint: Callable[[int, Path], None] | None = None) -> GaussianModel:
-    """Fit the chunk's Gaussians; returns the model (``model.config.sharpness`` = final k).
+def _train_step(run: TrainingRun, views: Views, config: TrainConfig, step: int
+                ) -> dict[str, float] | None:
+    """One optimisation step; returns its summary on logged steps, else None (reading the
+    losses as floats syncs a GPU: not every step)."""
+    total, strategy = config.optim.steps, config.strategy
+    model, optimizers, state = run.model, run.optimizers, run.strategy_state
+    k = config.sharpness.at(step, total)
+    lr = means_lr(config, step)
+    optimizers["means"].param_groups[0]["lr"] = lr
+    f, c, v = _sample_view(views, config, run.generator)
+    info = {"sharpness": k}
+    strategy.step_pre_backward(model, optimizers, state, step, info)
+    terms, residuals = step_losses(model, views, run.background, f, c, v, k, config,
+                                   run.generator)
+    sum(terms.values()).backward()
+    _optimizer_step(model, optimizers, run.bg_optimizer, config)
+    info.update(residuals=residuals, residual_times=views.times[f].expand(len(residuals)))
+    strategy.step_post_backward(model, optimizers, state, step, info, lr)
+    if step % config.log_every != 0 and step != total - 1:
+        return None
+    summary = _summarise(terms) | {"gaussians": float(len(model)), "sharpness": k}
+    log.info("step %d/%d loss %.4f (%d Gaussians)", step, total, summary["total"], len(model))
+    return summary
 
-    semantics: None when ``chunk_data.soft_labels`` is filled, else a SemanticSource used with the
-    sequence at ``chunk_data.meta['sequence_path']``. progress(step, total, losses) is called
-    every ``config.log_every`` steps and at the end. clock: a PhaseClock to read the phases'
-    wall seconds from afterwards. on_checkpoint(step, path) is called after each checkpoint is
-    written (the pipeline copies it to its shared store).
-    """
-    config = config or TrainConfig()
+
+def _run_steps(run: TrainingRun, views: Views, config: TrainConfig, checkpoint_dir: Path | None,
+               progress: Progress | None, on_checkpoint: Callable[[int, Path], None] | None,
+               on_step: StepCallback | None) -> int:
+    """Steps from run.start until the schedule's end or until on_step stops; returns the number
+    of steps reached (the schedule's length when none stopped)."""
+    total = config.optim.steps
+    for step in range(run.start, total):
+        summary = _train_step(run, views, config, step)
+        if summary is not None and progress is not None:
+            progress(step, total, summary)
+        if checkpoint_dir is not None and (step + 1) % config.checkpoint_every == 0:
+            save_checkpoint(checkpoint_dir, _checkpoint_payload(step + 1, run, config.strategy))
+            if on_checkpoint is not None:
+                on_checkpoint(step + 1, checkpoint_dir / CHECKPOINT_NAME)
+        if on_step is not None and on_step(step, total, summary):
+            return step + 1
+    return total
+
+
+def _finish(run: TrainingRun, views: Views, config: TrainConfig, steps_reached: int) -> None:
+    """What the model gets after its last step, whether the schedule ended or a callback stopped
+    it: the schedule's sharpness at the step reached, the learnt background, lifted semantics."""
+    model = run.model
+    model.config.sharpness = config.sharpness.at(steps_reached, config.optim.steps)
+    model.meta["background"] = [float(x) for x in run.background.detach().cpu()]
+    model.meta["lifted_share"] = lift_semantics(model, views, model.config.sharpness,
+                                                config.backend, config.lift)
+
+
+def _fill_labels(chunk_data: ChunkData, semantics, config: TrainConfig) -> None:
+    """Soft labels from ``semantics`` when the chunk has none; ConfigError on a class-count
+    mismatch with the model."""
     if chunk_data.soft_labels is None and semantics is not None:
         from splatlabel.data import open_sequence
         chunk_data.fill_labels(open_sequence(chunk_data.meta["sequence_path"]), semantics)
@@ -293,60 +350,52 @@ def train_chunk(chunk_data: ChunkData, semantics=None, config: TrainConfig | Non
             chunk_data.soft_labels.shape[2] != config.model.num_classes:
         raise ConfigError(f"soft labels have {chunk_data.soft_labels.shape[2]} classes, "
                           f"config.model.num_classes is {config.model.num_classes}")
+
+
+def train_chunk(chunk_data: ChunkData, semantics=None, config: TrainConfig | None = None, *,
+                progress: Progress | None = None, checkpoint_dir: str | Path | None = None,
+                clock: PhaseClock | None = None,
+                on_checkpoint: Callable[[int, Path], None] | None = None,
+                on_step: StepCallback | None = None) -> GaussianModel:
+    """Fit the chunk's Gaussians; returns the model (``model.config.sharpness`` = final k).
+
+    semantics: None when ``chunk_data.soft_labels`` is filled, else a SemanticSource used with the
+    sequence at ``chunk_data.meta['sequence_path']``. progress(step, total, losses) is called
+    every ``config.log_every`` steps and at the end. clock: a PhaseClock to read the phases'
+    wall seconds and the steps run from afterwards. on_checkpoint(step, path) is called after
+    each checkpoint is written (the pipeline copies it to its shared store). on_step (a
+    StepCallback) is called after every step, after progress and the checkpoint; when it
+    returns True training stops there and the model is finished as at the schedule's end.
+    """
+    config = config or TrainConfig()
+    _fill_labels(chunk_data, semantics, config)
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
     clock = clock or PhaseClock()
     views = build_views(chunk_data, config, device)
     clock.lap("views")
     ckpt = None if checkpoint_dir is None else Path(checkpoint_dir)
-    model, optimizers, background, bg_opt, sstate, generator, start = _setup(
-        chunk_data, config, device, views, ckpt)
+    run = _setup(chunk_data, config, device, views, ckpt)
+    config.strategy.check_sanity(run.model, run.optimizers)
     clock.lap("init")
-    total = config.optim.steps
-    for step in range(start, total):
-        k = config.sharpness.at(step, total)
-        lr = means_lr(config, step)
-        optimizers["means"].param_groups[0]["lr"] = lr
-        f, c, v = _sample_view(views, config, generator)
-        config.strategy.step_pre_backward(model, optimizers, sstate, step, {"sharpness": k})
-        terms, residuals = step_losses(model, views, background, f, c, v, k, config, generator)
-        loss = sum(terms.values())
-        loss.backward()
-        _optimizer_step(model, optimizers, bg_opt, config)
-        config.strategy.observe_residuals(sstate, residuals,
-                                          views.times[f].expand(len(residuals)))
-        config.strategy.step_post_backward(model, optimizers, sstate, step, {"sharpness": k}, lr)
-        if step % config.log_every == 0 or step == total - 1:  # floats sync a GPU: not per step
-            summary = _summarise(terms) | {"gaussians": float(len(model)), "sharpness": k}
-            log.info("step %d/%d loss %.4f (%d Gaussians)", step, total, summary["total"],
-                     len(model))
-            if progress is not None:
-                progress(step, total, summary)
-        if ckpt is not None and (step + 1) % config.checkpoint_every == 0:
-            save_checkpoint(ckpt, _checkpoint_payload(step + 1, model, optimizers, background,
-                                                      bg_opt, generator, sstate))
-            if on_checkpoint is not None:
-                on_checkpoint(step + 1, ckpt / CHECKPOINT_NAME)
+    steps_reached = _run_steps(run, views, config, ckpt, progress, on_checkpoint, on_step)
     clock.lap("steps")
-    model.config.sharpness = config.sharpness.at(total, total)
-    model.meta["background"] = [float(x) for x in background.detach().cpu()]
-    model.meta["lifted_share"] = lift_semantics(model, views, model.config.sharpness,
-                                                config.backend, config.lift)
+    _finish(run, views, config, steps_reached)
     clock.lap("lift")
-    clock.steps = total - start
-    return model
+    clock.steps = steps_reached - run.start
+    return run.model
 
 
 class PhaseClock:
     """Wall seconds of consecutive phases (what a chunk's training time goes to): views,
-    init, steps, lift; ``steps`` = the optimisation steps run (fewer after a resume)."""
+    init, steps, lift; ``steps`` = the optimisation steps run (fewer after a resume or a stop)."""
 
     def __init__(self):
         self.seconds: dict[str, float] = {}
         self.steps = 0
-        self._last = time.perf_counter()
+        self.last_lap = time.perf_counter()  # when the latest phase ended (steps start at "init")
 
     def lap(self, phase: str) -> None:
         now = time.perf_counter()
-        self.seconds[phase] = round(now - self._last, 3)
-        self._last = now
+        self.seconds[phase] = round(now - self.last_lap, 3)
+        self.last_lap = now

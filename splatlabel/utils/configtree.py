@@ -1,27 +1,25 @@
 """Typed configuration trees: nested dataclasses read and written as dotted paths.
 
-A tree's dataclasses are the one source of every default and of its help: a field's one-line
-comment (and the comment lines that continue it) is its documentation. Values come from YAML or
-JSON files (nested mappings) or command lines (text); both are checked against the field's type.
-A field declared with ``metadata={DERIVED: "reason"}`` is set by code from other fields, so it is
-neither listed nor settable.
+A tree's dataclasses are the one source of every default and of its help: a field's attribute
+docstring (the string literal after it) is its documentation, which tyro shows in `--help`
+(a config still documented by a trailing ``#`` comment shows that comment's first line). Values
+come from YAML or JSON files (nested mappings, `with_values`) or command lines (text, `tree_cli`);
+both are checked against the field's type, the command line with one set of spellings
+(`parse_text`). A field declared with ``metadata={DERIVED: "reason"}`` is set by code from other
+fields, so it is neither listed nor settable. Each config checks its own values with a method
+``validate(where)`` whose errors name the dotted path (`require`).
 """
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import difflib
 import functools
-import inspect
-import textwrap
-import tokenize
 import types
 import typing
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from io import StringIO
-from typing import Any
+from typing import Annotated, Any, TypeVar
 
 from splatlabel.errors import ConfigError
 
@@ -31,16 +29,21 @@ FALSE_WORDS = ("false", "no", "off", "0")  # ...and of a false one
 NONE_WORDS = ("none", "null")  # command-line spellings of None for optional fields
 LIST_SEPARATOR = ","  # command-line tuples: comma-separated items
 NAME_MATCH_CUTOFF = 0.8  # difflib ratio for an unknown key's last name to count as a misspelt field
+VALUE_NAME = "the value"  # what a command-line parse error calls its text (tyro names the option)
+
+Tree = TypeVar("Tree")
 
 
 @dataclass(frozen=True)
 class Leaf:
     """One settable value of a tree."""
 
-    path: str  # dotted path from the root, e.g. "train.optim.steps"
-    type: Any  # the field's resolved annotation
-    value: Any  # its value in the tree it was read from (the default for a default tree)
-    doc: str  # the field's comment
+    path: str
+    """Dotted path from the root, e.g. "train.optim.steps"."""
+    type: Any
+    """The field's resolved annotation."""
+    value: Any
+    """Its value in the tree it was read from (the default for a default tree)."""
 
 
 def is_tree(value: Any) -> bool:
@@ -48,32 +51,18 @@ def is_tree(value: Any) -> bool:
     return dataclasses.is_dataclass(value) and not isinstance(value, type)
 
 
-@functools.cache
-def field_docs(cls: type) -> dict[str, str]:
-    """Field name -> its comment in the class source: the comment on the field's lines and the
-    comment-only lines right after it, joined. Empty where the source cannot be read."""
-    try:
-        source = textwrap.dedent(inspect.getsource(cls))
-    except (OSError, TypeError):
-        return {}
-    comments = {tok.start[0]: tok.string.lstrip("#").strip()
-                for tok in tokenize.generate_tokens(StringIO(source).readline)
-                if tok.type == tokenize.COMMENT}
-    lines = source.splitlines()
-    body = ast.parse(source).body[0].body
-    docs = {}
-    for node in body:
-        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
-            parts = [comments[n] for n in range(node.lineno, node.end_lineno + 1) if n in comments]
-            line = node.end_lineno + 1
-            while line in comments and lines[line - 1].lstrip().startswith("#"):
-                parts.append(comments[line])
-                line += 1
-            docs[node.target.id] = " ".join(p for p in parts if p)
-    return docs
+def config_path(where: str, name: str) -> str:
+    """The dotted path of field `name` of the config at path `where` ("" = the root)."""
+    return f"{where}.{name}" if where else name
 
 
-@functools.cache
+def require(ok: bool, where: str, name: str, rule: str, value: Any) -> None:
+    """Raise ConfigError "<where>.<name> <rule>, got <value>" unless `ok`: the check of one field
+    of a config's `validate(where)`."""
+    if not ok:
+        raise ConfigError(f"{config_path(where, name)} {rule}, got {value!r}")
+
+
 def field_types(cls: type) -> dict[str, Any]:
     """Field name -> resolved annotation (string annotations evaluated in the class's module)."""
     return typing.get_type_hints(cls)
@@ -89,13 +78,13 @@ def settable_fields(tree: Any) -> Iterator[dataclasses.Field]:
 def leaves(tree: Any, prefix: str = "") -> list[Leaf]:
     """Every settable value of the tree, depth first in declaration order."""
     out = []
-    docs, hints = field_docs(type(tree)), field_types(type(tree))
+    hints = field_types(type(tree))
     for f in settable_fields(tree):
         value = getattr(tree, f.name)
         if is_tree(value):
             out.extend(leaves(value, f"{prefix}{f.name}."))
         else:
-            out.append(Leaf(f"{prefix}{f.name}", hints[f.name], value, docs.get(f.name, "")))
+            out.append(Leaf(f"{prefix}{f.name}", hints[f.name], value))
     return out
 
 
@@ -262,3 +251,106 @@ def type_name(tp: Any) -> str:
             return f"tuple[{type_name(args[0])}, ...]"
         return f"tuple[{', '.join(type_name(a) for a in args)}]"
     return getattr(tp, "__name__", str(tp))
+
+
+def format_text(value: Any) -> str:
+    """A value as the command-line text `parse_text` reads back (the defaults `--help` shows)."""
+    if value is None:
+        return NONE_WORDS[0]
+    if isinstance(value, bool):
+        return TRUE_WORDS[0] if value else FALSE_WORDS[0]
+    if isinstance(value, (list, tuple)):
+        return LIST_SEPARATOR.join(format_text(v) for v in value)
+    return str(value)
+
+
+def metavar(tp: Any) -> str:
+    """How `--help` writes the text an annotation takes, e.g. 'INT', 'INT,...', 'STR|none'."""
+    inner = optional_inner(tp)
+    if inner is not None:
+        return f"{metavar(inner)}|{NONE_WORDS[0]}"
+    if typing.get_origin(tp) is tuple:
+        args = typing.get_args(tp)
+        items = [metavar(args[0]), "..."] if args[-1] is Ellipsis else [metavar(a) for a in args]
+        return LIST_SEPARATOR.join(items)
+    return type_name(tp).upper()
+
+
+def tree_cli(default: Tree, args: Sequence[str], prog: str,
+             description: str) -> tuple[Tree, list[str]]:
+    """The tree `default` with the command line's `--<dotted.path> VALUE` options set, and the
+    arguments that are none of its options. The options, their help (each field's docstring and
+    its value in `default`) and `--help` are tyro's; every value is one argument that
+    `parse_text` reads. ConfigError from a config's own checks passes through."""
+    import tyro
+
+    return tyro.cli(type(default), default=default, args=list(args), prog=prog,
+                    description=description, use_underscores=True, return_unknown_args=True,
+                    registry=tyro_registry(), config=(tyro.conf.FlagConversionOff,))
+
+
+@functools.cache
+def tyro_registry() -> Any:
+    """tyro's rules for a tree: a leaf is one argument in `parse_text`'s spellings; a DERIVED
+    field is neither shown nor settable (tyro passes its value in the default through)."""
+    # tyro's own dataclass rule is wrapped to hide DERIVED fields; it is private, so pyproject
+    # pins tyro's minor version
+    import tyro
+    from tyro.constructors import ConstructorRegistry
+    from tyro.constructors._struct_spec_dataclass import dataclass_rule
+
+    registry = ConstructorRegistry()
+
+    @registry.primitive_rule
+    def leaf_rule(info: Any) -> Any:
+        return None if dataclasses.is_dataclass(info.type) else leaf_spec(info.type)
+
+    @registry.struct_rule
+    def tree_rule(info: Any) -> Any:
+        spec = dataclass_rule(info)
+        if spec is None:
+            return None
+        derived = {f.name for f in dataclasses.fields(info.type) if DERIVED in f.metadata}
+        shown = tuple(dataclasses.replace(f, type=Annotated[f.type, tyro.conf.Suppress])
+                      if f.name in derived else
+                      dataclasses.replace(f, helptext=one_paragraph(f.helptext))
+                      for f in spec.fields)
+        return dataclasses.replace(spec, fields=shown)
+
+    return registry
+
+
+def one_paragraph(helptext: Any) -> Any:
+    """A field's help (text, None, or tyro's callable that reads its docstring) as one
+    paragraph: a docstring's lines wrap at the source's width, not where --help should break."""
+    if callable(helptext):
+        return lambda: one_paragraph(helptext())
+    return None if helptext is None else " ".join(helptext.split())
+
+
+def leaf_spec(tp: Any) -> Any:
+    """tyro's constructor of a leaf of annotation `tp`: one argument, read by `parse_text`."""
+    from tyro.constructors import PrimitiveConstructorSpec
+
+    return PrimitiveConstructorSpec(
+        nargs=1, metavar=metavar(tp),
+        instance_from_str=lambda args: parse_argument(args[0], tp),
+        is_instance=lambda value: is_value(value, tp),
+        str_from_instance=lambda value: [format_text(value)])
+
+
+def parse_argument(text: str, tp: Any) -> Any:
+    """`parse_text` for tyro, which reports a ValueError naming the option."""
+    try:
+        return parse_text(text, tp, VALUE_NAME)
+    except ConfigError as exc:
+        raise ValueError(str(exc)) from None
+
+
+def is_value(value: Any, tp: Any) -> bool:
+    """Whether `value` is a valid value of the annotation `tp`."""
+    try:
+        coerce(value, tp, VALUE_NAME)
+    except ConfigError:
+        return False
+    return True

@@ -7,11 +7,13 @@
 On a CUDA machine, in this order (`STEPS`): report the machine; install the carried wheels
 (`scripts/gpu_wheels.sh` fills `.gpu-bundle/`) into a scratch folder; JIT-build gsplat 1.5.x with
 every core and time it; run the CUDA tests (`pytest -m cuda`: our relocation and tile renderer
-against gsplat's kernels, tests/test_cuda_parity.py); load one real chunk (sequence 00, both
-cameras, oracle 2D labels); train it with the paper-scale `default` preset until a wall budget
-runs out (`timed_training` of benchmarks/train.py: steps/s, Gaussians over time, peak GPU
-memory); extract point labels and occupancy per frame and score them (mIoU-19, AUGRC); train the
-same config on the CPU for the GPU/CPU speed ratio over the same first steps.
+against gsplat's kernels, tests/test_cuda_parity.py); time a forward+backward render pass of
+gsplat and of our tile backend on the trainer-size scene (benchmarks/render_scene.py); load one
+real chunk (sequence 00, both cameras, oracle 2D labels); train it with the paper-scale `default`
+preset until a wall budget runs out (`timed_training` of benchmarks/train.py: steps/s, Gaussians
+over time, peak GPU memory); extract point labels and occupancy per frame and score them
+(mIoU-19, AUGRC); train the same config on the CPU for the GPU/CPU speed ratio over the same
+first steps.
 
 Without CUDA (or with --dry-run) every step runs on the CPU at tiny sizes (`DRY_SIZES`), so CI
 proves the script; only the gsplat build is skipped there. The steps run within --deadline
@@ -49,6 +51,13 @@ from chunk_extract import (  # noqa: E402
 )
 from extract import OCCUPANCY_TARGET_S, POINTS_TARGET_S  # noqa: E402  (the paper's A40 figures)
 from gpu_setup import build_gsplat, describe_machine, install_wheels  # noqa: E402
+from render_scene import (  # noqa: E402
+    TRAINING_CHANNELS,
+    TRAINING_GAUSSIANS,
+    TRAINING_SIZE,
+    seconds_per_pass,
+    training_scene,
+)
 from step_runner import (  # noqa: E402
     STATUS_OK,
     STATUS_PENDING,
@@ -80,6 +89,8 @@ PAPER = {"points_s_per_frame": POINTS_TARGET_S, "occupancy_s_per_frame": OCCUPAN
 SEMANTICS = {"name": "oracle", "noise": "realistic", "seed": 0}  # 2D labels: no SAM 3 weights here
 CUDA_TEST_MARK = "pytest.mark.cuda"  # test files holding this are the CUDA tests
 PYTEST_NO_TESTS = 5  # pytest's exit status when it collected nothing
+CUDA_RENDER_BACKENDS = ("gsplat", "torch")  # timed by render_speed: gsplat's kernels, then ours
+DRY_RENDER_BACKENDS = ("torch", "torch-autograd")  # ...on the dry run: ours, plain autograd
 
 
 @dataclass(frozen=True)
@@ -94,15 +105,21 @@ class Sizes:
     cpu_budget_s: float  # wall budget of the CPU run that gives the speed ratio
     finish_reserve_s: float  # of the training budget, kept to finish a cut model (lifting)
     compare_frames: int  # frames extracted again with the library's default worker count
+    render_gaussians: int  # Gaussians of the render_speed scene
+    render_size: tuple[int, int]  # (w, h) of its images
+    render_repeats: int  # timed forward+backward passes per backend (after a warm-up)
     build_timeout_s: float  # most seconds the gsplat JIT build may take
     tests_timeout_s: float  # most seconds the CUDA tests may take
 
 
 CUDA_SIZES = Sizes(preset="default", cams=(2, 3), frames=None, train_steps=None,
                    train_budget_s=240.0, cpu_budget_s=60.0, finish_reserve_s=15.0,
-                   compare_frames=3, build_timeout_s=300.0, tests_timeout_s=150.0)
+                   compare_frames=3, render_gaussians=TRAINING_GAUSSIANS,
+                   render_size=TRAINING_SIZE, render_repeats=3, build_timeout_s=300.0,
+                   tests_timeout_s=150.0)
 DRY_SIZES = Sizes(preset="tiny", cams=(2, 3), frames=3, train_steps=None, train_budget_s=15.0,
-                  cpu_budget_s=6.0, finish_reserve_s=5.0, compare_frames=1, build_timeout_s=0.0,
+                  cpu_budget_s=6.0, finish_reserve_s=5.0, compare_frames=1, render_gaussians=1500,
+                  render_size=(64, 40), render_repeats=2, build_timeout_s=0.0,
                   tests_timeout_s=120.0)
 
 
@@ -221,6 +238,22 @@ def step_cuda_tests(ctx: Context, budget: float) -> tuple[str, dict]:
     if not ctx.dry_run and counts.get("passed", 0) == 0:
         raise StepFailed(f"every CUDA test was skipped: {done.tail}", figure, figures)
     return figure, figures
+
+
+def step_render_speed(ctx: Context, budget: float) -> tuple[str, dict]:
+    if not ctx.dry_run and not ctx.gsplat_ready:
+        raise StepSkipped("needs gsplat built (step gsplat_build): it times gsplat's kernels")
+    backends = DRY_RENDER_BACKENDS if ctx.dry_run else CUDA_RENDER_BACKENDS
+    sizes = ctx.sizes
+    scene = training_scene(ctx.device, sizes.render_gaussians, sizes.render_size,
+                           TRAINING_CHANNELS)
+    ms = {b: round(1e3 * seconds_per_pass(scene, sizes.render_size, b, sizes.render_repeats), 2)
+          for b in backends}
+    w, h = sizes.render_size
+    figures = {"backends": list(backends), "gaussians": sizes.render_gaussians, "size": [w, h],
+               "channels": TRAINING_CHANNELS, "ms_forward_backward": ms}
+    timings = ", ".join(f"{b} {t:.1f} ms" for b, t in ms.items())
+    return f"{sizes.render_gaussians} Gaussians at {w}x{h}: fwd+bwd {timings}", figures
 
 
 # --- steps: data and training ----------------------------------------------------------------
@@ -369,6 +402,7 @@ STEPS = (
     Step("install", step_install, 2.0, lambda s: 90.0),
     Step("gsplat_build", step_gsplat_build, 10.0, lambda s: s.build_timeout_s, ("install",)),
     Step("cuda_tests", step_cuda_tests, 5.0, lambda s: s.tests_timeout_s, ("gsplat_build",)),
+    Step("render_speed", step_render_speed, 5.0, lambda s: 60.0, ("gsplat_build",)),
     Step("data", step_data, 5.0, lambda s: 120.0),
     Step("train", step_train, 20.0, lambda s: s.train_budget_s, ("gsplat_build", "data")),
     Step("extract", step_extract, 60.0, lambda s: 180.0, ("train",)),

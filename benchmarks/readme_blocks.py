@@ -27,6 +27,7 @@ from quality_report import (
     variance_table,
     variant_table,
 )
+from segmenter_errors import headline_table as error_structure_table
 from suites import ABLATIONS, DEGRADE_RULE, SUITES, Suite
 
 from splatlabel.classes import SEMANTICKITTI19
@@ -35,7 +36,8 @@ from splatlabel.eval.verdicts import HYBRID, INPUT_ROW, SPLATLABEL, VOTING, fmt
 
 # the result directories whose figures the README shows (the latest run of each benchmark)
 KITTI_REAL = "kitti-real"
-STANDARD = "standard-seed0"
+STANDARD = "standard-calibrated"
+STANDARD_ABLATIONS = "standard-seed0"  # the last standard run with ablations (`realistic` noise)
 URBAN_SEEDS = "urban-seeds0-2"
 HIGHWAY_HARD_LABELS = "ablations-highway-hard-labels-seed0"
 KITTI_MINI = "kitti-mini-seed0"
@@ -308,9 +310,9 @@ def standard_scenes(results: Path) -> str:
 def standard_ablations(results: Path) -> str:
     """The ablations of the standard run (first scene) and the hard-label run on highway."""
     parts = [degrade_rule(), ""]
-    for name in (STANDARD, HIGHWAY_HARD_LABELS):
+    for name in (STANDARD_ABLATIONS, HIGHWAY_HARD_LABELS):
         q = quality_result(results, name)
-        parts += [source_line(q, command=name != STANDARD), "",
+        parts += [source_line(q, command=name != STANDARD_ABLATIONS), "",
                   ablation_table(q.judgement.ablations), ""]
     return "\n".join(parts).rstrip("\n")
 
@@ -356,6 +358,18 @@ def segmenter(results: Path) -> str:
     return "\n".join([json_source("segmenter/segmenter.json"), "", markdown_table(
         ["crops", "sequence", "points", "accuracy %", "mIoU % (present classes)",
          "best temperature", "NLL there", "s / image"], rows)])
+
+
+def segmenter_errors(results: Path) -> str:
+    """The real segmenter's error structure beside the oracle presets', real and synthetic."""
+    source = "segmenter-errors/errors.json"
+    figures = json.loads((results / source).read_text())
+    pooled = {tuple(key.split("/")): stats for key, stats in figures["pooled"].items()}
+    return "\n".join([json_source(source, " Per class, distance and confusion, and the fit's "
+                                           "leave-one-sequence-out check: "
+                                           "[`results/segmenter-errors/README.md`]"
+                                           "(results/segmenter-errors/README.md)."), "",
+                      *error_structure_table(pooled)])
 
 
 def chunk_time_table(results: Path, folder: str) -> str:
@@ -483,6 +497,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "standard-targets": standard_targets, "standard-scenes": standard_scenes,
     "standard-ablations": standard_ablations, "standard-seeds": standard_seeds,
     "kitti-mini": kitti_mini, "pictures": pictures, "segmenter": segmenter,
+    "segmenter-errors": segmenter_errors,
     "chunk-time": chunk_time, "chunk-time-default": chunk_time_default,
     "short-default-run": short_default_run,
     "checkpoints": checkpoints, "scale": scale, "render-native": render_native,

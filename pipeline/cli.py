@@ -35,6 +35,9 @@ from .cli_flags import (
 from .config import PRESET_KEY, JobConfig, dump_job, read_config_file, resolve_job
 from .presets import DEMO_PRESET, JOB_PRESETS
 
+VOXEL_SIZE_KEY = "voxel_size"  # the field a config file and --voxel-size set
+VOXEL_SIZE_OPTIONS = (f"--{VOXEL_SIZE_KEY}", f"--{VOXEL_SIZE_KEY.replace('_', '-')}")
+
 USAGE = """Label a recorded sequence with SplatLabel on Ray: 3D point labels, confidences and
 semantic occupancy.
 
@@ -71,22 +74,38 @@ class CommandLine:
     """--preset NAME, when given."""
 
 
-def start_tree(run: Mapping[str, Any]) -> JobConfig:
+def start_tree(run: Mapping[str, Any], tree_args: Sequence[str] = ()) -> JobConfig:
     """The tree the command line's values apply to: the preset it names (else the --config
-    file's, else the demo's, else the default), with the --config file's values."""
+    file's, else the demo's, else the default), with the --config file's values. A voxel size
+    on the command line replaces the file's before the grid is sized, so that the grid is
+    resized once, from the grid the file gives."""
     named = run.get("preset")
     if named is not None:
         checked("--preset", named, lambda: tuple(JOB_PRESETS))
-        if run.get("demo") and named != DEMO_PRESET:
-            raise usage_error(f"--demo runs the {DEMO_PRESET} preset and --preset {named} would "
-                              "replace its whole tree; set single values instead (--iterations, "
-                              "--train.<path>), or label the demo's input without --demo: "
-                              f"--sequence STORE/{DEMO_INPUT}/sequences/00 --preset {named} "
-                              "--semantics oracle ...")
+        refuse_demo_preset(run, named, "--preset")
     base = {PRESET_KEY: DEMO_PRESET} if run.get("demo") else {}
     if run.get("config"):
-        base |= flatten(read_config_file(run["config"]))
+        values = flatten(read_config_file(run["config"]))
+        refuse_demo_preset(run, values.get(PRESET_KEY, DEMO_PRESET), f"{run['config']}'s preset:")
+        if sets_voxel_size(tree_args):
+            values.pop(VOXEL_SIZE_KEY, None)
+        base |= values
     return resolve_job({PRESET_KEY: named} if named else {}, base)
+
+
+def sets_voxel_size(tree_args: Sequence[str]) -> bool:
+    """Whether the tree's arguments set the voxel size (either spelling of its option)."""
+    return any(arg.partition("=")[0] in VOXEL_SIZE_OPTIONS for arg in tree_args)
+
+
+def refuse_demo_preset(run: Mapping[str, Any], named: str, where: str) -> None:
+    """--demo picks the demo preset's whole tree: another preset would replace all of it."""
+    if run.get("demo") and named != DEMO_PRESET:
+        raise usage_error(f"--demo runs the {DEMO_PRESET} preset and {where} {named} would "
+                          "replace its whole tree; set single values instead (--iterations, "
+                          "--train.<path>), or label the demo's input without --demo: "
+                          f"--sequence STORE/{DEMO_INPUT}/sequences/00 --preset {named} "
+                          "--semantics oracle ...")
 
 
 def unknown_argument(argument: str, job: JobConfig) -> SystemExit:
@@ -101,7 +120,7 @@ def parse_args(argv: Sequence[str]) -> CommandLine:
     """The parsed command line (--help prints the help and exits). An unknown argument is an
     error naming the nearest valid option; ConfigError on a value a config refuses."""
     run, tree_args = split_arguments(argv)
-    job, unknown = tree_cli(start_tree(run), tree_args, PROG, f"{USAGE}\n{flags_help()}")
+    job, unknown = tree_cli(start_tree(run, tree_args), tree_args, PROG, f"{USAGE}\n{flags_help()}")
     if unknown:
         raise unknown_argument(unknown[0], job)
     return CommandLine(job=job, **run)

@@ -26,11 +26,6 @@ from splatlabel.utils.configtree import coerce, flatten, to_plain, with_values
 from .job_tree import DEFAULT_PRESET, JobConfig
 from .presets import DEMO_PRESET, preset_tree
 
-# Re-exported (redundant aliases): the tests import these settings from here.
-from .settings import ClusterConfig as ClusterConfig
-from .settings import LockConfig as LockConfig
-from .settings import VerifyConfig as VerifyConfig
-
 PRESET_KEY = "preset"  # the value that picks the job preset every other value applies to
 STAGE_HASHES_KEY = "stage_hashes"  # written beside the tree in config.yaml; not read back
 # The training fields that change no result (logging, checkpoint cadence: a resume is

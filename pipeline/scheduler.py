@@ -45,7 +45,6 @@ MANIFEST_READERS = 16  # committed manifests read at once before the skip checks
 # read is a round trip, so reading them one after another makes a large resume slow)
 
 
-
 class ReadyQueue:
     """The units of a plan whose inputs are all settled, handed out in plan order; a unit joins
     when its last input settles. Reverse edges, because scanning every waiting unit after each

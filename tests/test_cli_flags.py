@@ -130,3 +130,24 @@ def test_help_lists_every_flag_and_run_option(capsys):
     text = capsys.readouterr().out
     assert [flag for flag in FLAGS if flag not in text] == []
     assert "= --extract.fusion.enabled false" in text and "--train.optim.steps INT" in text
+
+
+def test_a_command_line_voxel_size_replaces_the_files_before_the_grid_is_sized(tmp_path):
+    config = tmp_path / "job.yaml"
+    config.write_text("voxel_size: 0.3\n")
+    base = ["--sequence", "s", "--out", "o", "--semantics", "oracle", "--config", str(config)]
+    from_file = job_config(parse_args(base)).extract.occupancy.grid
+    both = job_config(parse_args(base + ["--voxel-size", "0.5"])).extract.occupancy.grid
+    alone = job_config(parse_args(base[:6] + ["--voxel-size", "0.5"]))
+    assert from_file.voxel_size == pytest.approx(0.3)
+    assert both == alone.extract.occupancy.grid  # sized once, from the file's (default) grid
+
+
+def test_demo_refuses_a_config_files_other_preset(tmp_path, capsys):
+    config = tmp_path / "job.yaml"
+    config.write_text("preset: small\n")
+    with pytest.raises(SystemExit):
+        parse_args(["--demo", "--out", "o", "--config", str(config)])
+    assert "replace its whole tree" in capsys.readouterr().err
+    config.write_text("preset: demo\n")
+    assert parse_args(["--demo", "--out", "o", "--config", str(config)]).job.preset == "demo"

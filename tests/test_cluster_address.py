@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from pipeline.cluster import ray_address_file, resolve_address
-from pipeline.config import ClusterConfig
+from pipeline.settings import ClusterConfig
 
 REPO = Path(__file__).resolve().parents[1]
 EMBEDDED_TIMEOUT_S = 240  # an embedded ray.init on a loaded 2-core machine (about 10 s idle)

@@ -3,21 +3,32 @@
 Our MCMC relocation correction against gsplat's ``compute_relocation``; our torch tile backend
 against gsplat's rasterizer at the trainer's size (the paper-scale preset's image, colour + 19
 semantic channels) and on the CPU renderer tests' scenes (tests/test_render.py), values and
-gradients. benchmarks/gpu_check.py runs these with ``pytest -m cuda``.
+gradients. The training-size scene and the render pass are benchmarks/render_scene.py's, which
+benchmarks/gpu_check.py's `render_speed` step times; it runs these tests with ``pytest -m cuda``.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import pytest
 import torch
 
-from splatlabel.render import RenderRules, rasterize
+from splatlabel.render import RenderRules
 from splatlabel.train.ops import binomial_table, relocation_correction
 from splatlabel.train.strategy import MAX_COPIES
 from splatlabel.utils.device import default_device
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from render_scene import (  # noqa: E402  (benchmarks/render_scene.py)
+    TRAINING_SIZE,
+    render_and_grads,
+    squared_loss,
+    training_scene,
+)
 
 pytestmark = [
     pytest.mark.cuda,
@@ -26,9 +37,6 @@ pytestmark = [
 RELOCATION_COUNT = 100_000  # Gaussians of the relocation batch
 RELOCATION_MAX_COUNT = 8  # copies per source (float32 series stay exact this far)
 RELOCATION_TOLERANCE = {"opacity": 1e-4, "scales": 1e-3}  # max relative error, ours vs gsplat
-TRAINING_GAUSSIANS = 200_000  # Gaussians of the training-size render scene
-TRAINING_SIZE = (620, 188)  # (w, h): KITTI's 1241x376 at the presets' image_scale 0.5
-TRAINING_CHANNELS = 22  # colour + 19 semantic channels, as the trainer renders
 IMAGE_TOL = 1e-3  # per value, except rare float32 flips of which Gaussian first takes T < 1e-4
 IMAGE_FLIP_SHARE = 1e-3  # ...that may touch at most this share of the values
 IMAGE_FLIP_MAX = 0.05  # ...and move a value at most this much (alpha · T before the flip)
@@ -77,26 +85,6 @@ def seeded_linear_loss(seed: int) -> Callable:
     return loss
 
 
-def squared_loss(out) -> torch.Tensor:
-    """Squared features, alpha and a little depth: every output gets a gradient of one sign."""
-    return out.features.square().sum() + out.alpha.sum() + 0.01 * out.depth.sum()
-
-
-def render_and_grads(leaves: dict, K: torch.Tensor, viewmat: torch.Tensor, width: int,
-                     height: int, backend: str, loss: Callable, rules: RenderRules | None = None):
-    """(features [h, w, C], alpha [h, w], depth [h, w], gradients by name) of loss(render);
-    leaves: means [N, 3], quats [N, 4], scales [N, 3], opacities [N], features [N, C];
-    K [3, 3]; viewmat [4, 4]."""
-    for t in leaves.values():
-        t.grad = None
-    extra = {} if rules is None else {"rules": rules}
-    out = rasterize(*leaves.values(), viewmat, K, width, height, backend=backend, **extra)
-    out.retain_means2d_grad()
-    loss(out).backward()
-    grads = {k: t.grad.clone() for k, t in leaves.items()} | {"means2d": out.means2d_grad()}
-    return out.features.detach(), out.alpha.detach(), out.depth.detach(), grads
-
-
 def test_relocation_correction_matches_gsplat_kernel(device):
     from gsplat.relocation import compute_relocation
 
@@ -112,25 +100,6 @@ def test_relocation_correction_matches_gsplat_kernel(device):
         relative = (mine.double() - reference.double()).abs() / reference.double().abs().clamp_min(
             1e-12)
         assert float(relative.max()) <= RELOCATION_TOLERANCE[name], name
-
-
-def training_scene(device: torch.device) -> tuple[dict, torch.Tensor, torch.Tensor]:
-    """(leaves, K [3, 3], viewmat [4, 4]): TRAINING_GAUSSIANS seeded Gaussians spread through
-    the camera's frustum at 2-40 m, some off-screen, as leaf tensors on device."""
-    width, height = TRAINING_SIZE
-    n, g = TRAINING_GAUSSIANS, torch.Generator().manual_seed(0)
-    focal = 0.9 * width
-    z = torch.rand(n, generator=g) * 38 + 2
-    u = (torch.rand(n, generator=g) * 1.2 - 0.1) * width
-    v = (torch.rand(n, generator=g) * 1.2 - 0.1) * height
-    means = torch.stack([(u - width / 2) * z / focal, (v - height / 2) * z / focal, z], -1)
-    tensors = {"means": means, "quats": torch.randn(n, 4, generator=g),
-               "scales": torch.rand(n, 3, generator=g) * 0.45 + 0.05,
-               "opacities": torch.rand(n, generator=g) * 0.95 + 0.05,
-               "features": torch.rand(n, TRAINING_CHANNELS, generator=g)}
-    K = torch.tensor([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1]])
-    leaves = {k: t.to(device).requires_grad_(True) for k, t in tensors.items()}
-    return leaves, K.to(device), torch.eye(4, device=device)
 
 
 def test_torch_backend_matches_gsplat_at_training_size(device):

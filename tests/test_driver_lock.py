@@ -19,7 +19,6 @@ import numpy as np
 import pytest
 from test_pipeline import FRAMES, outputs
 
-from pipeline.config import LockConfig
 from pipeline.lock import (
     Claim,
     DriverBusy,
@@ -30,6 +29,7 @@ from pipeline.lock import (
     current_driver,
     read_claims,
 )
+from pipeline.settings import LockConfig
 from pipeline.store import Store
 
 REPO = Path(__file__).resolve().parents[1]
@@ -179,7 +179,7 @@ import dataclasses, os, sys, time
 from pathlib import Path
 sys.path[:0] = [{repo!r}, {tests!r}]
 import test_pipeline as tp
-from pipeline.config import LockConfig
+from pipeline.settings import LockConfig
 from pipeline.job import run_job
 from pipeline.lock import DriverBusy
 

@@ -104,6 +104,14 @@ def test_dry_run_figures(dry_run):
     assert tests["tests"] >= 1 and tests["failures"] == 0 and tests["errors"] == 0
     assert tests["skipped"] == tests["tests"]  # no GPU here
     assert {"tests/test_render_gsplat.py", "tests/test_cuda_parity.py"} <= set(tests["files"])
+    speed = steps["render_speed"]["figures"]
+    gpu_check = load_gpu_check()
+    assert speed["backends"] == list(gpu_check.DRY_RENDER_BACKENDS)
+    assert speed["gaussians"] == gpu_check.DRY_SIZES.render_gaussians
+    assert speed["size"] == list(gpu_check.DRY_SIZES.render_size)
+    assert set(speed["ms_forward_backward"]) == set(speed["backends"])
+    assert all(ms > 0 for ms in speed["ms_forward_backward"].values())
+    assert "fwd+bwd torch " in steps["render_speed"]["figure"]
     train = steps["train"]["figures"]
     assert 1 <= train["steps_done"] <= train["schedule_steps"] and train["steps_per_s"] > 0
     assert train["cut_by_budget"] == (train["steps_done"] < train["schedule_steps"])
@@ -175,6 +183,8 @@ def test_only_runs_the_named_steps_and_what_they_need(tmp_path):
     gpu_check = load_gpu_check()
     assert gpu_check.selected_steps(("quality",), gpu_check.STEPS) == {
         "quality", "extract", "train", "gsplat_build", "install", "data"}
+    assert gpu_check.selected_steps(("render_speed",), gpu_check.STEPS) == {
+        "render_speed", "gsplat_build", "install"}
     with pytest.raises(ConfigError, match="unknown steps"):
         gpu_check.selected_steps(("nonsense",), gpu_check.STEPS)
     steps = (fake_step(gpu_check, "a", lambda c, b: ("a", {})),

@@ -10,10 +10,10 @@ import json
 import pytest
 from test_pipeline import FAKE_STAGES, FRAMES, fake_pictures, job, outputs, statuses
 
-from pipeline.config import VerifyConfig
 from pipeline.faults import FAULTS_ENV
 from pipeline.job import run_job
 from pipeline.manifest import DONE, FAILED, SKIPPED
+from pipeline.settings import VerifyConfig
 from pipeline.stages import StageSpec
 from pipeline.status import main as status_main
 from pipeline.summary import print_summary

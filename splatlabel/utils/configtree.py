@@ -63,6 +63,7 @@ def require(ok: bool, where: str, name: str, rule: str, value: Any) -> None:
         raise ConfigError(f"{config_path(where, name)} {rule}, got {value!r}")
 
 
+@functools.cache
 def field_types(cls: type) -> dict[str, Any]:
     """Field name -> resolved annotation (string annotations evaluated in the class's module)."""
     return typing.get_type_hints(cls)

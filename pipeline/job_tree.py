@@ -18,7 +18,7 @@ from splatlabel.extract.config import DEFAULT as EXTRACT_DEFAULT
 from splatlabel.extract.config import ExtractConfig, with_voxel_size
 from splatlabel.semantics.config import SemanticsConfig
 from splatlabel.train.config import TrainConfig, get_preset
-from splatlabel.utils.configtree import config_path, require
+from splatlabel.utils.configtree import OWN_OPTION, config_path, require
 
 from .settings import CheckpointConfig, ClusterConfig, JobOutputConfig, LockConfig, VerifyConfig
 
@@ -42,7 +42,7 @@ class JobConfig:
     """Input sequence directory or URI (.../sequences/<seq>)."""
     store: str | None = None
     """Output store URI: a local path or s3://bucket/prefix."""
-    preset: str = DEFAULT_PRESET
+    preset: str = field(default=DEFAULT_PRESET, metadata={OWN_OPTION: "--preset"})
     """The job preset this tree started from (pipeline/presets.py): a config file's or the
     command line's preset picks the whole tree, and every other value given replaces its own."""
     chunking: ChunkConfig = field(default_factory=ChunkConfig)

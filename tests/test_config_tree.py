@@ -40,8 +40,8 @@ def help_words(capsys) -> str:
 
 def test_field_docstrings_are_the_help_each_one_paragraph(capsys):
     text = help_words(capsys)
-    assert ("--preset STR The job preset this tree started from (pipeline/presets.py): a config "
-            "file's or the command line's preset picks the whole tree") in text
+    # the tree's preset is set by the run option --preset, so it is not listed twice
+    assert "--preset NAME" in text and "--preset STR" not in text
     assert "--chunking.length_s FLOAT Target chunk duration, seconds. (default: 20.0)" in text
     # a library config's docstring is shown whole, not only its first line
     assert ("--train.losses.regularise_rendered_only BOOL Per-Gaussian regularisers average over "

@@ -24,6 +24,8 @@ from typing import Annotated, Any, TypeVar
 from splatlabel.errors import ConfigError
 
 DERIVED = "derived"  # field metadata key: the field is computed from others (value: from what)
+OWN_OPTION = "own_option"  # field metadata key: set by a command-line option of its own (value:
+# which), so not listed among the tree's options; still read from and written to files
 TRUE_WORDS = ("true", "yes", "on", "1")  # command-line spellings of a true bool
 FALSE_WORDS = ("false", "no", "off", "0")  # ...and of a false one
 NONE_WORDS = ("none", "null")  # command-line spellings of None for optional fields
@@ -311,7 +313,8 @@ def tyro_registry() -> Any:
         spec = dataclass_rule(info)
         if spec is None:
             return None
-        derived = {f.name for f in dataclasses.fields(info.type) if DERIVED in f.metadata}
+        derived = {f.name for f in dataclasses.fields(info.type)
+                   if DERIVED in f.metadata or OWN_OPTION in f.metadata}
         shown = tuple(dataclasses.replace(f, type=Annotated[f.type, tyro.conf.Suppress])
                       if f.name in derived else
                       dataclasses.replace(f, helptext=one_paragraph(f.helptext))

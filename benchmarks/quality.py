@@ -18,6 +18,7 @@ reason; no number is ever made up.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import time
 from dataclasses import replace
@@ -67,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", help="training preset of the job (default: the suite's)")
     p.add_argument("--train-cpus", type=int, help="torch threads per training (default: the job's "
                    "rule, the node's CPUs); 1 lets two benchmark processes share two cores")
+    p.add_argument("--job-args", type=shlex.split, default=(), metavar="OPTIONS",
+                   help="more options for every SplatLabel job, one quoted string (a variant to "
+                   "measure, e.g. \"--train.data.max_width none\"); the report names them")
     p.add_argument("--job-inline", action="store_true", help="run the job with --inline (no Ray)")
     p.add_argument("--keep-stores", action="store_true", help="continue SplatLabel runs from their "
                    "stores (the job skips what it finished) and keep finished baselines, instead "
@@ -94,7 +98,8 @@ def configure(args: argparse.Namespace) -> tuple[Suite, tuple[str, ...]]:
         raise ConfigError("--seeds needs at least one seed and --iterations must be >= 1")
     s = replace(s, seeds=seeds, iterations=args.iterations or s.iterations,
                 preset=args.preset or s.preset, inline=args.job_inline or s.inline,
-                keep_stores=args.keep_stores, train_cpus=args.train_cpus or s.train_cpus)
+                keep_stores=args.keep_stores, train_cpus=args.train_cpus or s.train_cpus,
+                job_flags=s.job_flags + tuple(args.job_args))
     return replace(suite, splatlabel=s, scenes=chosen_scenes(suite, args)), labellers
 
 

@@ -48,15 +48,16 @@ class RunStamp:
     utc: str  # STAMP_TIME of the run's end
     host: str  # platform.node()
     cpu: str  # platform.processor(), or the machine type
-    preset: str  # the job's training preset
+    preset: str  # the job's training preset, and the more options a measured variant gave
     seeds: tuple[int, ...]  # training seeds
 
 
 def stamp_now(suite: Suite) -> RunStamp:
     """The stamp of a run that ends now, on this machine."""
+    s = suite.splatlabel
+    preset = " ".join((s.preset, *s.job_flags))  # a measured variant names its options
     return RunStamp(time.strftime(STAMP_TIME, time.gmtime()), platform.node(),
-                    platform.processor() or platform.machine(), suite.splatlabel.preset,
-                    tuple(suite.splatlabel.seeds))
+                    platform.processor() or platform.machine(), preset, tuple(s.seeds))
 
 
 def stamp_from_markdown(text: str) -> RunStamp | None:

@@ -142,7 +142,8 @@ def job_args(seq_dir: Path, store: Path, suite: Suite, seed: int,
         if value is not None:
             args += [flag, str(value)]
     args += ["--inline"] if s.inline else []
-    return args + (["--keep-probabilities"] if s.keep_probabilities else []) + list(flags)
+    return (args + (["--keep-probabilities"] if s.keep_probabilities else []) + list(s.job_flags)
+            + list(flags))
 
 
 def stage_seconds(store: Path, seq_name: str,

@@ -214,6 +214,72 @@ def kitti_real_sequences(results: Path) -> str:
                       "(SplatLabel's first training seed):", "", table])
 
 
+BACKEND_METRICS = ("AUGRC all", "mIoU-19", "mIoU-19 camera", "mIoU-19@65.3")  # seed-varied
+
+
+def backend_cells(native: dict, torch_: dict, metric: str) -> str:
+    a, b = native[metric], torch_[metric]
+    spread = max(a["std"], b["std"])
+    return f"{a['mean']:.2f} / {b['mean']:.2f} ({a['mean'] - b['mean']:+.2f}; std {spread:.2f})"
+
+
+def kitti_real_native(results: Path) -> str:
+    """SplatLabel's seed means with the native renderer against pure torch's, per sequence."""
+    source = f"{KITTI_REAL}-native/report.json"
+    native = json.loads((results / source).read_text())["variance"]
+    torch_ = json.loads((results / KITTI_REAL / "report.json").read_text())["variance"]
+    scenes = [s for s in torch_ if s in native]
+    rows = [[s, *(backend_cells(native[s], torch_[s], m) for m in BACKEND_METRICS)]
+            for s in scenes]
+    means = {m: {"mean": statistics.mean(native[s][m]["mean"] for s in scenes),
+                 "std": max(native[s][m]["std"] for s in scenes)} for m in BACKEND_METRICS}
+    means_t = {m: {"mean": statistics.mean(torch_[s][m]["mean"] for s in scenes),
+                   "std": max(torch_[s][m]["std"] for s in scenes)} for m in BACKEND_METRICS}
+    rows.append(["mean", *(backend_cells(means, means_t, m) for m in BACKEND_METRICS)])
+    return "\n".join([json_source(source, f" Against `results/{KITTI_REAL}/`: SplatLabel's "
+                                  "mean over its two training seeds, native / pure torch "
+                                  "(difference; the larger seed std of the two runs, on the "
+                                  "mean row the largest of any sequence)."), "", markdown_table(
+        ["sequence", *(f"{m}: native / torch" for m in BACKEND_METRICS)], rows)])
+
+
+# The training variants measured on the real suite, each a results directory of quality.py:
+# (name, directory, training seed shown).
+SPEND_RUNS = (("320 px cap (320×97)", "kitti-real-native", 0),
+              ("320 px cap, seed 1", "kitti-real-native", 1),
+              ("no cap (620×188): today's `small`", "kitti-real-nocap", 0),
+              ("320 px cap, 2× Gaussians (voxel 0.5 m, 48k–72k)", "kitti-real-gauss2x", 0))
+SPEND_METRICS = ("AUGRC all", "AUGRC camera", "mIoU-19", "mIoU-19 camera")
+
+
+def splatlabel_runs(results: Path, directory: str, seed: int) -> dict[str, dict]:
+    """scene -> the SplatLabel run of that training seed (no ablation variant)."""
+    report = json.loads((results / directory / "report.json").read_text())
+    return {name: run for name, scene in report["scenes"].items() for run in scene["runs"]
+            if run["labeller"] == "splatlabel" and run["seed"] == seed
+            and run["variant"] is None and run["status"] == "ok"}
+
+
+def spend_the_speed(results: Path) -> str:
+    """Means over the real sequences of each training variant (one seed) and train seconds."""
+    measured = [(name, splatlabel_runs(results, d, seed)) for name, d, seed in SPEND_RUNS
+                if (results / d / "report.json").is_file()]
+    scenes = sorted(set.intersection(*(set(runs) for _, runs in measured)))
+    rows = []
+    for name, runs in measured:
+        means = [statistics.mean(runs[s]["headline"][m] for s in scenes) for m in SPEND_METRICS]
+        train = statistics.mean(runs[s]["stages"]["train"] for s in scenes)
+        rows.append([name, *(f"{v:.2f}" for v in means), f"{train:.0f}"])
+    per_scene = [[s, *(f"{runs[s]['headline']['mIoU-19 camera']:.2f}" for _, runs in measured)]
+                 for s in scenes]
+    return "\n".join([wrapped(f"From `results/{{{','.join(d for _, d, _ in SPEND_RUNS)}}}/"
+                               "report.json`. Means over the sequences of one training seed; "
+                               "train s: the train stage's mean seconds in that run."), "",
+                       markdown_table(["training", *SPEND_METRICS, "train s"], rows), "",
+                       "mIoU-19 camera per sequence:", "",
+                       markdown_table(["sequence", *(n for n, _ in measured)], per_scene)])
+
+
 def kitti_real_ablations(results: Path) -> str:
     q = quality_result(results, KITTI_REAL)
     if not q.judgement.ablations:
@@ -490,6 +556,36 @@ def render_native(results: Path) -> str:
          "max abs difference"], rows)])
 
 
+SHARED_CORES_TARGET = 2.2  # each of two trainings sharing the cores takes at most this x alone
+
+
+def shared_cores_cells(runs: list[dict], alone: float) -> str:
+    return "; ".join(f"{r['train_s']:.0f} s ({r['train_s'] / alone:.2f}×, "
+                     f"{r['threads_fewest']} thread{'s' if r['threads_fewest'] > 1 else ''})"
+                     for r in runs)
+
+
+def shared_cores(results: Path) -> str:
+    """Two label jobs sharing the cores against one alone, both backends (one run)."""
+    source = "shared-cores/shared_cores_job.json"
+    figures = json.loads((results / source).read_text())
+    torch_alone = next(r["alone"]["train_s"] for r in figures["rows"] if r["backend"] == "torch")
+    rows = []
+    for r in figures["rows"]:
+        alone = r["alone"]["train_s"]
+        worst = max(p["train_s"] for p in r["pair"]) / alone
+        rows.append([r["backend"], f"{alone:.0f} s ({r['alone']['threads']} threads)",
+                     f"{torch_alone / alone:.2f}×", shared_cores_cells(r["pair"], alone),
+                     f"{worst:.2f}×: {'met' if worst <= SHARED_CORES_TARGET else 'missed'}"])
+    load = figures["uptime_before"].split("load average:")[1].strip()
+    return "\n".join([json_source(source, f" Real sequence {figures['sequence']}, one 10-frame "
+                                  f"chunk, preset `small`, {figures['cores']} cores; the train "
+                                  f"stage's seconds from its manifest; machine load before the "
+                                  f"run: `{load}`."), "", markdown_table(
+        ["backend", "alone", "speed-up over torch alone", "each of two jobs started together",
+         f"worst ratio (target ≤ {SHARED_CORES_TARGET}×)"], rows)])
+
+
 BLOCKS: dict[str, Callable[[Path], str]] = {
     "kitti-real-targets": kitti_real_targets, "kitti-real-sequences": kitti_real_sequences,
     "kitti-real-ablations": kitti_real_ablations, "kitti-real-breakdown": kitti_real_breakdown,
@@ -501,4 +597,6 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "chunk-time": chunk_time, "chunk-time-default": chunk_time_default,
     "short-default-run": short_default_run,
     "checkpoints": checkpoints, "scale": scale, "render-native": render_native,
+    "shared-cores": shared_cores, "kitti-real-native": kitti_real_native,
+    "spend-the-speed": spend_the_speed,
 }  # block name in the README's markers -> its function of the results directory

@@ -19,11 +19,9 @@ ru_maxrss just before it (scene built, extension loaded). `uptime` before and af
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import resource
 import statistics
-import subprocess
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,6 +29,7 @@ from pathlib import Path
 import torch
 from isolated import run_child
 from render import SceneSpec  # benchmarks/render.py: the scene's ranges
+from run_record import close_record, uptime
 
 KITTI_FOCAL, KITTI_WIDTH = 718.0, 1241  # KITTI's camera: focal length (px) at full width
 BACKENDS = ("torch", "native")
@@ -123,10 +122,6 @@ def memory_child(backend: str, size: ImageSize, n: int, channels: int, threads: 
     queue.put({"peak_mib": (after - before) / KIB_PER_MIB, "rss_mib": after / KIB_PER_MIB})
 
 
-def uptime() -> str:
-    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-
-
 def build_note() -> str:
     """How long the extension's first build took (its marker file), built now if needed."""
     from splatlabel.render import native
@@ -181,11 +176,7 @@ def main() -> None:
         row = measure_size(size, args)
         result["rows"].append(row)
         print_row(row)
-    result["uptime_after"] = uptime()
-    print(f"uptime after: {result['uptime_after']}")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    close_record(result, args.json)
 
 
 if __name__ == "__main__":

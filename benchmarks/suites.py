@@ -81,6 +81,7 @@ class SplatLabelSettings:
     keep_stores: bool = False  # reuse a run's store (the job resumes what it finished) and the
     # baselines that finished, instead of deleting them first: continue a benchmark that was
     # stopped, on unchanged code
+    job_flags: tuple[str, ...] = ()  # more options of every SplatLabel job (a variant to measure)
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ from .units import unit_file
 if TYPE_CHECKING:
     from splatlabel.model import GaussianModel
     from splatlabel.train import ChunkData, TrainConfig
+    from splatlabel.train.callbacks import StepCallback
     from splatlabel.train.trainer import PhaseClock
 
 CHECKPOINT_DIR = "_checkpoint"  # under the train unit's store directory
@@ -232,11 +233,12 @@ TrainProgress = Callable[[int, int, dict[str, float]], None]  # (step, total, lo
 
 
 def checkpointed_training(ctx: StageContext, data: ChunkData, config: TrainConfig,
-                          inputs_digest: str, progress: TrainProgress,
-                          clock: PhaseClock) -> tuple[GaussianModel, dict[str, Any]]:
+                          inputs_digest: str, progress: TrainProgress, clock: PhaseClock,
+                          on_step: StepCallback | None = None
+                          ) -> tuple[GaussianModel, dict[str, Any]]:
     """train_chunk with checkpoints every `train.checkpoint_every` steps, copied into the store
     so that a retry on any node resumes from the newest: (the model, where it resumed from and
-    what was copied, for the manifest's timing)."""
+    what was copied, for the manifest's timing). on_step: train_chunk's step callback."""
     from splatlabel.train import train_chunk
 
     settings = ctx.config.checkpoints
@@ -252,7 +254,7 @@ def checkpointed_training(ctx: StageContext, data: ChunkData, config: TrainConfi
     uploader = CheckpointUploader(shared if settings.upload else None, settings.upload_every_s)
     try:
         model = train_chunk(data, None, config, progress=progress, checkpoint_dir=local,
-                            clock=clock, on_checkpoint=uploader.offer)
+                            clock=clock, on_checkpoint=uploader.offer, on_step=on_step)
     finally:
         copied = uploader.close()
     shutil.rmtree(local, ignore_errors=True)

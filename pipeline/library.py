@@ -117,6 +117,7 @@ def train_stage(ctx: StageContext, inputs: StageInputs) -> StageMeta:
     import torch
 
     from splatlabel.train import load_chunk_data
+    from splatlabel.train.core_share import cores_shared
     from splatlabel.train.trainer import PhaseClock
 
     started = time.perf_counter()
@@ -134,12 +135,14 @@ def train_stage(ctx: StageContext, inputs: StageInputs) -> StageMeta:
         ctx.report("train", iteration=step, total=total, loss=losses.get("total"))
 
     clock = PhaseClock()
-    model, checkpoints = checkpointed_training(ctx, data, config, precomputed.digest, progress,
-                                               clock)
+    with cores_shared(ctx.config.cluster.share_cores, torch.get_num_threads()) as on_step:
+        model, checkpoints = checkpointed_training(ctx, data, config, precomputed.digest,
+                                                   progress, clock, on_step)
     model.save_parquet(unit_output(ctx, "train", GAUSSIANS_FILE))
     return {"gaussians": len(model), PHASES_KEY: clock.seconds | checkpoints | {
         "load_s": round(loaded - started, 3), "steps_run": clock.steps,
-        "threads": torch.get_num_threads(), "image_size": list(data.size)}}
+        "threads": torch.get_num_threads(), "image_size": list(data.size),
+        "threads_fewest": on_step.fewest if on_step is not None else torch.get_num_threads()}}
 
 
 def views_stage(ctx: StageContext, inputs: StageInputs) -> StageMeta:

@@ -72,6 +72,10 @@ class ClusterConfig:
     chunks to train, so a lone chunk uses the whole machine."""
     max_retries: int = 3
     """Retries of a task after a system failure (killed worker, lost node)."""
+    share_cores: bool = True
+    """Trainings on one machine (this job's or any other's) that together ask for more threads
+    than it has cores each take their share of the cores (splatlabel.train.core_share); a
+    training alone keeps its threads."""
 
     def validate(self, where: str) -> None:
         """Raise ConfigError on a train task without CPUs or a connection without time."""

@@ -8,15 +8,22 @@ PYTHON=${PYTHON:-python3}
 VENV=${VENV:-.venv}
 TORCH_VERSION=${TORCH_VERSION:-2.13.0}
 
-# open3d needs libusb at import time (Debian package libusb-1.0-0). grep reads all of ldconfig's
-# output: with `grep -q` ldconfig can die of SIGPIPE, and pipefail then reports the library
-# missing (a needless apt-get, which fails on a machine without network).
-if ! ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null; then
+# System packages, installed only where missing (apt-get needs a network):
+# - open3d needs libusb at import time (libusb-1.0-0). grep reads all of ldconfig's output: with
+#   `grep -q` ldconfig can die of SIGPIPE, and pipefail then reports the library missing.
+# - the native CPU rasterizer is compiled at first use: a C++ compiler and Python's headers
+#   (without them rendering falls back to pure torch, slower, after one warning).
+packages=()
+ldconfig -p 2>/dev/null | grep 'libusb-1.0.so.0' >/dev/null || packages+=(libusb-1.0-0)
+command -v c++ >/dev/null 2>&1 || packages+=(g++)
+include=$("$PYTHON" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
+[ -f "$include/Python.h" ] || packages+=(python3-dev)
+if [ ${#packages[@]} -gt 0 ]; then
     SUDO=""
     [ "$(id -u)" -ne 0 ] && SUDO="sudo"
-    echo "[setup] installing system package libusb-1.0-0"
+    echo "[setup] installing system packages: ${packages[*]}"
     $SUDO apt-get update -qq
-    $SUDO apt-get install -y -qq libusb-1.0-0
+    $SUDO apt-get install -y -qq "${packages[@]}"
 fi
 
 if [ ! -x "$VENV/bin/python" ]; then

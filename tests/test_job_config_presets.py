@@ -22,8 +22,8 @@ STAGES = ("split", "precompute", "train", "views", "transients", "extract", "sti
 # recorded them: a change here makes every existing store recompute (or changes results).
 DEFAULT_JOB_HASHES = {
     "split": "e03f8b44edb6bebc5e5b1bfd502b797f9cb7b3822f770fbcfa232de48c0ea8ba",
-    "precompute": "f6ba4c912ab98d353bb568336c4a9ad15e6db192c0b38c15033c8a1c149854f6",
-    "train": "1ac0efa5c508e6a5c161aab9a0ff94de4171854f8d080c41c2ba23acef76e2b0",
+    "precompute": "5ef31a8ded8445a10d1db285ac684778dd284ea11233c2d400981b8c633467a3",
+    "train": "ca0c234485cdc6ac1bc4e6272008902db4ab4cf9588069bb81d1934196cea00b",
     "views": "fff86a6804b1cc80bffc25413b2f6a140a7efddecd99b85397ab64d08f842809",
     "transients": "680e60f77b54c68c5cb30f43f03238effe206522cca089c969eba659eda15297",
     "extract": "43fa9961bed08d5a57f5d0f5b073c6ffb65bdde59eb62224be6383df4236b208",

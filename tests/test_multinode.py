@@ -409,13 +409,16 @@ def test_training_resumes_on_another_node_from_the_store_checkpoint(lane, tmp_pa
         assert time.time() < deadline, "no checkpoint reached the store"
         time.sleep(0.2)
     lane.kill(training.node_id)
-    copied = stored_checkpoint_step(store)  # nothing of the killed node writes any more
+    copied = stored_checkpoint_step(store)
     status, logs = wait_job(lane, submission)
     assert status == "SUCCEEDED", logs[-3000:]
     manifest = json.loads(store.read_bytes("work/00/train/000/_manifest.json"))
     phases = manifest["timing"]["phases"]
-    assert phases["resume_source"] == "store" and phases["resumed_from_step"] == copied > 0
-    assert phases["steps_run"] == REAL_STEPS - copied
+    # an upload the killed node had under way may still land: the retry resumes from the newest
+    resumed = phases["resumed_from_step"]
+    assert phases["resume_source"] == "store" and resumed >= copied > 0
+    assert resumed % CHECKPOINT_EVERY == 0 and resumed < REAL_STEPS
+    assert phases["steps_run"] == REAL_STEPS - resumed
     attempts = sorted((t.attempt_number, t.node_id) for t in tasks_of(job_id, "train/00/000"))
     assert [a for a, _ in attempts] == [0, 1] and attempts[0][1] == training.node_id
     assert attempts[1][1] in lane.gpu_nodes  # the other GPU node

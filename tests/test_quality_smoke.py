@@ -217,3 +217,19 @@ def test_real_data_targets():
     assert verdict("soft") is True  # AUGRC: hard is 1.0 worse, beyond the seed std 0.5
     table = quality.mean_table([scene])
     assert "| 2D input | – | – | 17.00 |" in table
+
+
+def test_job_args_reach_every_splatlabel_job(tmp_path):
+    """--job-args: a variant's options go to each job's command line, and the report names
+    them beside the preset."""
+    from quality_report import stamp_now
+
+    args = quality.build_parser().parse_args(
+        ["--suite", "smoke", "--out", str(tmp_path), "--job-args",
+         "--train.data.max_width none --train.strategy.cap_max 72000"])
+    suite, _ = quality.configure(args)
+    command = quality.job_args(tmp_path, tmp_path / "store", suite, 0, ())
+    assert command[-4:] == ["--train.data.max_width", "none", "--train.strategy.cap_max",
+                            "72000"]
+    assert stamp_now(suite).preset.endswith("--train.data.max_width none "
+                                            "--train.strategy.cap_max 72000")

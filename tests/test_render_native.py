@@ -429,3 +429,106 @@ def test_build_folder_is_keyed_by_torch_version_and_sources(tmp_path, monkeypatc
     assert native.extension_name() != name
     monkeypatch.setattr(torch, "__version__", "0.0.0")
     assert "t0_0_0" in native.extension_name()
+
+
+# ---------------------------------------------------------------- projection
+
+def awkward_scene(n: int, seed: int, dtype=torch.float64):
+    """(means, quats, scales, opacities) in front of the camera of `camera()`, with Gaussians
+    behind it, far off screen, of zero quaternion, needle-thin and faint among them."""
+    g = torch.Generator().manual_seed(seed)
+    means = torch.rand(n, 3, generator=g, dtype=dtype) * 2 - 1
+    means[:, 2] = means[:, 2].abs() * 4 + 1.5
+    quats = torch.randn(n, 4, generator=g, dtype=dtype)
+    scales = torch.rand(n, 3, generator=g, dtype=dtype) * 0.2 + 0.01
+    opacities = torch.rand(n, generator=g, dtype=dtype)
+    k = n // 6
+    means[:k, 2] *= -1  # behind the camera
+    means[k:2 * k, 0] += 50.0  # far off screen: the Jacobian's clamp acts
+    quats[2 * k:2 * k + 2] = 0.0  # the norm's floor
+    scales[3 * k:4 * k, 0] = 1e-7  # needles
+    opacities[4 * k:5 * k] = 1e-3  # below alpha_min: never visible
+    return means, quats, scales, opacities
+
+
+def project_both(module, leaves, seed: int):
+    """{name: (Projection, grads of means/quats/scales)} of the extension and pure torch."""
+    from splatlabel.render.native_project import project_native
+
+    K, viewmat = camera()
+    K, viewmat = K.to(leaves[0].dtype), viewmat.to(leaves[0].dtype)
+    runs = {"native": lambda *x: project_native(*x, viewmat, K, WIDTH, HEIGHT, 0.01, 1e10,
+                                                GSPLAT_RULES, module),
+            "torch": lambda *x: project_gaussians(*x, viewmat, K, WIDTH, HEIGHT, 0.01, 1e10,
+                                                  GSPLAT_RULES)}
+    results = {}
+    for name, fn in runs.items():
+        params = [t.detach().clone().requires_grad_(i < 3) for i, t in enumerate(leaves)]
+        proj = fn(*params)
+        g = torch.Generator().manual_seed(seed)
+        loss = sum((t * torch.randn(t.shape, generator=g, dtype=t.dtype)).sum()
+                   for t in (proj.means2d, proj.conics, proj.covars2d, proj.depths))
+        loss.backward()
+        results[name] = (proj, [p.grad for p in params[:3]])
+    return results
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_projection_matches_torch_in_float64(module, seed):
+    results = project_both(module, awkward_scene(120, seed), seed)
+    (mine, my_grads), (theirs, their_grads) = results["native"], results["torch"]
+    for name in ("means2d", "conics", "covars2d", "depths"):
+        a, b = getattr(mine, name), getattr(theirs, name)
+        assert torch.allclose(a, b, rtol=F64_VALUES, atol=F64_VALUES), name
+    assert torch.equal(mine.radii, theirs.radii) and torch.equal(mine.visible, theirs.visible)
+    assert not mine.visible[:20].any()  # behind the camera
+    for a, b in zip(my_grads, their_grads, strict=True):
+        assert (a - b).abs().max() <= F64_GRADS * b.abs().max()
+
+
+def test_float32_projection_equals_the_precise_torch_path(module):
+    """In float32 both compute in double and round once: the same bits."""
+    from splatlabel.render.rasterize import _project_precise
+
+    leaves = awkward_scene(300, 5, torch.float32)
+    mine = project_both(module, leaves, 5)["native"]
+    K, viewmat = camera(torch.float32)
+    params = [t.detach().clone().requires_grad_(i < 3) for i, t in enumerate(leaves)]
+    theirs = _project_precise(*params, viewmat, K, WIDTH, HEIGHT, 0.01, 1e10, GSPLAT_RULES)
+    g = torch.Generator().manual_seed(5)
+    sum((t * torch.randn(t.shape, generator=g)).sum()
+        for t in (theirs.means2d, theirs.conics, theirs.covars2d, theirs.depths)).backward()
+    for name in ("means2d", "conics", "covars2d", "depths", "radii", "visible"):
+        assert torch.equal(getattr(mine[0], name), getattr(theirs, name)), name
+    for a, p in zip(mine[1], params[:3], strict=True):
+        assert torch.allclose(a, p.grad, rtol=1e-6, atol=1e-6 * float(p.grad.abs().max()))
+
+
+def test_projection_gradcheck_float64(module):
+    from splatlabel.render.native_project import NativeProject
+
+    means, quats, scales, opacities = awkward_scene(16, 9)
+    # in front of the camera, away from the Jacobian's clamp and the quaternion norm's floor
+    # (where the gradient has a kink), neither needle nor faint
+    keep = slice(2, 14)
+    means, quats, opacities = means[keep].abs() + 0.5, quats[keep] + 0.5, opacities[keep]
+    means[:, 0] = means[:, 0].clamp(max=0.5)
+    scales = scales[keep].clamp_min(0.05)
+    K, viewmat = camera()
+    leaves = tuple(t.detach().clone().requires_grad_() for t in (means, quats, scales))
+
+    def fn(m, q, s):
+        outs = NativeProject.apply(m, q, s, opacities, viewmat, K,
+                                   (WIDTH, HEIGHT), (0.01, 1e10), GSPLAT_RULES, module)
+        return outs[:4]
+
+    assert torch.autograd.gradcheck(fn, leaves, eps=1e-6, atol=1e-6)
+
+
+def test_a_camera_with_gradients_is_projected_by_torch(module):
+    from splatlabel.render.native_project import project_native
+
+    K, viewmat = camera()
+    leaves = awkward_scene(10, 3, torch.float32)
+    assert project_native(*leaves, viewmat.requires_grad_(), K, WIDTH, HEIGHT, 0.01, 1e10,
+                          GSPLAT_RULES, module) is None

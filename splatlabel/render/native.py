@@ -1,12 +1,12 @@
-"""The native CPU backend: a C++ torch extension (csrc/rasterize.cpp) for tile binning and the
-compositor's forward and backward, built just in time at first use.
+"""The native CPU backend: a C++ torch extension for the projection (csrc/project.cpp) and for
+tile binning and the compositor's forward and backward (csrc/rasterize.cpp), built just in time
+at first use.
 
 Which path renders on CPU: `rasterize(backend="native")` (or the config key `train.backend`)
 forces the extension and fails if it cannot be built; `backend="torch"` forces pure torch;
-`backend="auto"` follows $SPLATLABEL_NATIVE_RENDER: "off" (the default: pure torch, nothing is
-built), "auto" (native when it builds, else pure torch after one warning), "on" (native or an
-error). The default stays pure torch until training with the extension is measured to give the
-same label quality (docs/DECISIONS.md).
+`backend="auto"` follows $SPLATLABEL_NATIVE_RENDER: "auto" (the default: native when it builds,
+else pure torch after one warning), "on" (native or an error), "off" (pure torch, nothing is
+built).
 
 The build lands in $SPLATLABEL_NATIVE_BUILD_DIR, else $TORCH_EXTENSIONS_DIR/splatlabel, else
 ~/.cache/splatlabel/native, in a folder named by the torch version, the Python version and a hash
@@ -39,11 +39,13 @@ from splatlabel.render.rules import RenderRules
 from splatlabel.render.tiles import DepthOrder
 
 MODE_ENV = "SPLATLABEL_NATIVE_RENDER"  # "auto" | "on" | "off": what backend="auto" uses on CPU
-DEFAULT_MODE = "off"  # without the variable: pure torch, the reference the figures come from
+DEFAULT_MODE = "auto"  # without the variable: native where it builds (docs/DECISIONS.md)
 BUILD_DIR_ENV = "SPLATLABEL_NATIVE_BUILD_DIR"  # where builds go (else the defaults above)
 MODES = {"auto": "auto", "": "auto", "on": "on", "1": "on", "true": "on", "native": "on",
          "off": "off", "0": "off", "false": "off", "torch": "off"}
-SOURCES = (Path(__file__).parent / "csrc" / "rasterize.cpp",)
+CSRC = Path(__file__).parent / "csrc"
+SOURCES = tuple(CSRC / name for name in ("rasterize.cpp", "project.cpp", "bindings.cpp"))
+HEADERS = (CSRC / "ops.h",)  # not compiled alone, but part of the build's digest
 EXTENSION_PREFIX = "splatlabel_raster"
 HASH_CHARS = 12  # of the sources-and-flags digest in the folder name
 # -O3 for speed; no fused multiply-add, so forward and backward round alpha and transmittance
@@ -86,7 +88,7 @@ def link_flags() -> list[str]:
 def extension_name() -> str:
     """The library's name: torch and Python versions plus a digest of the sources and flags."""
     digest = hashlib.sha256()
-    for path in SOURCES:
+    for path in SOURCES + HEADERS:
         digest.update(path.read_bytes())
     digest.update(" ".join(compile_flags() + link_flags()).encode())
     tag = re.sub(r"\W", "_", f"t{torch.__version__}_py{sys.version_info[0]}{sys.version_info[1]}")

@@ -10,6 +10,7 @@ from torch import Tensor
 from splatlabel.errors import ConfigError
 from splatlabel.render import native
 from splatlabel.render.autograd import composite_autograd, composite_custom
+from splatlabel.render.native_project import project_native
 from splatlabel.render.projection import Projection, project_gaussians
 from splatlabel.render.rules import DEFAULT_TILES, GSPLAT_RULES, RenderRules, TileConfig
 from splatlabel.render.tiles import TileLayout, depth_order
@@ -95,8 +96,8 @@ def rasterize(
     Differentiable w.r.t. means, quats, scales, opacities and features. Pixel (row i, column j)
     has its centre at (j + 0.5, i + 0.5) in K's image coordinates (gsplat's convention; see
     camera.opencv_to_pixel_corner_K). Gaussians with camera z outside [near, far] are culled.
-    backend: "auto" (gsplat when the tensors are on CUDA and gsplat is installed; on CPU pure
-    torch, or the native extension where $SPLATLABEL_NATIVE_RENDER asks for it, see
+    backend: "auto" (gsplat when the tensors are on CUDA and gsplat is installed; on CPU the
+    native extension where it builds, else pure torch; $SPLATLABEL_NATIVE_RENDER decides, see
     render/native.py), "native" (the C++ CPU extension, an error if it cannot be built),
     "torch" (tile compositor, recomputing backward), "torch-autograd" (same, plain autograd:
     more memory), "gsplat".
@@ -149,10 +150,22 @@ def _project_precise(means, quats, scales, opacities, viewmat, K, width, height,
                       proj.depths.to(dtype), proj.radii, proj.visible)
 
 
+def _project(means, quats, scales, opacities, viewmat, K, width, height, near, far, rules,
+             module) -> Projection:
+    """The native extension's projection where it applies (module given), else pure torch's."""
+    if module is not None:
+        proj = project_native(means, quats, scales, opacities, viewmat, K, width, height, near,
+                              far, rules, module)
+        if proj is not None:
+            return proj
+    return _project_precise(means, quats, scales, opacities, viewmat, K, width, height, near,
+                            far, rules)
+
+
 def _rasterize_tiles(means, quats, scales, opacities, features, viewmat, K, width, height,
                      near, far, rules, tiles, backend: str, module) -> RenderOutput:
-    proj = _project_precise(means, quats, scales, opacities, viewmat, K, width, height, near, far,
-                            rules)
+    proj = _project(means, quats, scales, opacities, viewmat, K, width, height, near, far, rules,
+                    module)
     layout = TileLayout.for_image(width, height, tiles.tile_size)
     order = depth_order(proj.means2d.detach(), proj.covars2d.detach(), opacities.detach(),
                         proj.depths.detach(), proj.visible, layout, rules, tiles)

@@ -286,16 +286,14 @@ TINY = TrainConfig(
     checkpoint_every=200,
 )
 
-SMALL_MAX_WIDTH = 320  # px: a real KITTI camera trains at 320 x 97, not 620 x 188 (synthetic
-# cameras, 310 px wide, keep their 155 px): a step costs about what a synthetic one does
-
-# `tiny` scaled up for the CPU: both cameras supervise, and the chunk starts from 4x as many
-# Gaussians on a coarser, complete voxel grid (tiny's 6000 are a random subset of a finer one),
-# as flat discs on the local LiDAR plane (`surfel`): as balls, ground Gaussians beside parked
-# cars rose into the cars' pixels and took their class.
+# `tiny` scaled up for the CPU: both cameras supervise at half resolution (a real KITTI camera
+# trains at 620 x 188: better inside the cameras than 320 x 97 on every real sequence), and the
+# chunk starts from 4x as many Gaussians on a coarser, complete voxel grid (tiny's 6000 are a
+# random subset of a finer one), as flat discs on the local LiDAR plane (`surfel`): as balls,
+# ground Gaussians beside parked cars rose into the cars' pixels and took their class.
 SMALL = replace(
     copy.deepcopy(TINY),
-    data=replace(TINY.data, cams=(2, 3), max_width=SMALL_MAX_WIDTH),
+    data=replace(TINY.data, cams=(2, 3)),
     init=replace(TINY.init, voxel_size=0.7, max_gaussians=24_000, surfel=True),
     strategy=replace(TINY.strategy, cap_max=36_000),
 )

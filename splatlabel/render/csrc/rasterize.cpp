@@ -18,6 +18,8 @@
 #include <numeric>
 #include <vector>
 
+#include "ops.h"
+
 namespace {
 
 // exp(-80) is far below any alpha_min and still a normal float: the floor keeps denormals out
@@ -86,16 +88,20 @@ inline void tile_exponents(const Splat<scalar_t>& g, const scalar_t* __restrict 
   }
 }
 
-// alpha of a Gaussian at a pixel from its exponent e (0 = skipped: below alpha_min), and the
-// raw opacity * exp(-sigma) before the cap (a capped alpha passes no gradient to e).
+// alpha of a Gaussian at a pixel (0 = skipped: below alpha_min) from the raw opacity *
+// exp(-sigma) of raw_alpha(e), kept beside it (a capped alpha passes no gradient to e).
 template <typename scalar_t>
 struct Hit {
   scalar_t alpha, raw;
 };
 
 template <typename scalar_t>
-inline Hit<scalar_t> pixel_hit(scalar_t e, scalar_t cap, const Rules<scalar_t>& r) {
-  const scalar_t raw = std::exp(std::max(e, scalar_t(kExponentFloor)));
+inline scalar_t raw_alpha(scalar_t e) {
+  return std::exp(std::max(e, scalar_t(kExponentFloor)));
+}
+
+template <typename scalar_t>
+inline Hit<scalar_t> pixel_hit(scalar_t raw, scalar_t cap, const Rules<scalar_t>& r) {
   const scalar_t alpha = std::min(raw, cap);
   return {alpha >= r.alpha_min ? alpha : scalar_t(0), raw};
 }
@@ -122,6 +128,9 @@ struct TilePixels {
   std::vector<scalar_t> bias;    // [P] 0 while compositing, -inf once stopped or outside
   std::vector<scalar_t> trans;   // [P] transmittance so far
   std::vector<scalar_t> e;       // [P] exponents of the current Gaussian
+  std::vector<int64_t> reached;  // [P] the pixels the current Gaussian reaches, row-major
+  std::vector<scalar_t> raw;     // [P] their opacity * exp(-sigma), in the order of reached
+  int64_t num_reached = 0;
   int64_t live = 0;              // pixels still compositing
 
   void reset(const Layout& L, int64_t t) {
@@ -132,6 +141,8 @@ struct TilePixels {
     index.resize(P);
     bias.resize(P);
     e.resize(P);
+    reached.resize(P);
+    raw.resize(P);
     trans.assign(P, scalar_t(1));
     live = 0;
     for (int64_t p = 0; p < P; ++p) {
@@ -149,6 +160,35 @@ struct TilePixels {
     --live;
   }
 };
+
+// Calls visit(p) for each pixel p of the tile, in row-major order, whose exponent of g (left in
+// s.e[p]) passes skip_below. Every pixel of the tile is tested: a whole tile's exponents are one
+// vectorised loop, cheaper than bounding each Gaussian's pixels first.
+template <typename scalar_t, typename Visit>
+inline void for_reached_pixels(const Splat<scalar_t>& g, const Rules<scalar_t>& r,
+                               TilePixels<scalar_t>& s, Visit visit) {
+  const int64_t P = static_cast<int64_t>(s.e.size());
+  tile_exponents(g, s.px.data(), s.py.data(), s.bias.data(), P, s.e.data());
+  const scalar_t* __restrict e = s.e.data();
+  for (int64_t p = 0; p < P; ++p) {
+    if (e[p] >= r.skip_below) visit(p);
+  }
+}
+
+// Lists the pixels g reaches (s.reached, s.num_reached) with their raw alpha (s.raw). The
+// exponentials are taken in a loop of their own: independent of each other, they overlap, while
+// the compositing that follows is a chain of dependent steps per pixel.
+template <typename scalar_t>
+inline void gather_reached(const Splat<scalar_t>& g, const Rules<scalar_t>& r,
+                           TilePixels<scalar_t>& s) {
+  int64_t n = 0;
+  int64_t* __restrict reached = s.reached.data();
+  for_reached_pixels(g, r, s, [&](int64_t p) { reached[n++] = p; });
+  const scalar_t* __restrict e = s.e.data();
+  scalar_t* __restrict raw = s.raw.data();
+  for (int64_t i = 0; i < n; ++i) raw[i] = raw_alpha(e[reached[i]]);
+  s.num_reached = n;
+}
 
 // Tiles in order of decreasing work (ties by index): handed out one by one, the longest first,
 // so threads finish together. work [T + 1] holds prefix sums of each tile's list length.
@@ -275,15 +315,14 @@ int64_t forward_tile(int64_t t, const Scene<scalar_t>& sc, const Rules<scalar_t>
   s.reset(L, t);
   color.assign(P * C, scalar_t(0));
   scalar_t* __restrict trans = s.trans.data();
-  const scalar_t* __restrict e = s.e.data();
   const int64_t begin = tile_start[t], end = tile_start[t + 1];
   int64_t k = begin;
   for (; k < end && s.live > 0; ++k) {
     const Splat<scalar_t> g = sc.splat(tile_ids[k], r.alpha_max);
-    tile_exponents(g, s.px.data(), s.py.data(), s.bias.data(), P, s.e.data());
-    for (int64_t p = 0; p < P; ++p) {
-      if (!(e[p] >= r.skip_below)) continue;
-      const Hit<scalar_t> h = pixel_hit(e[p], g.cap, r);
+    gather_reached(g, r, s);
+    for (int64_t i = 0; i < s.num_reached; ++i) {
+      const int64_t p = s.reached[i];
+      const Hit<scalar_t> h = pixel_hit(s.raw[i], g.cap, r);
       if (h.alpha == scalar_t(0)) continue;
       const scalar_t t_after = trans[p] * (scalar_t(1) - h.alpha);
       if (!(t_after > r.t_min)) {
@@ -352,6 +391,7 @@ struct BackwardPixels {
   std::vector<scalar_t> rest0;      // dL/dC · final colour
   std::vector<scalar_t> so_far;     // dL/dC · colour composited so far
   std::vector<scalar_t> g_a_final;  // dL/d alpha times final transmittance
+  std::vector<scalar_t> q;          // dL/dC · the current Gaussian's colour, per reached pixel
 
   void reset(const std::vector<int64_t>& index, int64_t C, const scalar_t* image,
              const scalar_t* trans_out, const scalar_t* g_image, const scalar_t* g_alpha) {
@@ -360,6 +400,7 @@ struct BackwardPixels {
     rest0.assign(P, scalar_t(0));
     so_far.assign(P, scalar_t(0));
     g_a_final.assign(P, scalar_t(0));
+    q.resize(P);
     for (int64_t p = 0; p < P; ++p) {
       const int64_t i = index[p];
       if (i < 0) continue;
@@ -376,16 +417,17 @@ struct BackwardPixels {
 template <typename scalar_t>
 void backward_pair(const Splat<scalar_t>& g, int64_t C, const Rules<scalar_t>& r,
                    TilePixels<scalar_t>& s, BackwardPixels<scalar_t>& b, scalar_t* out) {
-  const int64_t P = static_cast<int64_t>(s.e.size());
-  tile_exponents(g, s.px.data(), s.py.data(), s.bias.data(), P, s.e.data());
   scalar_t* __restrict g_col = out + kGeomGrads;
   std::fill(g_col, g_col + C, scalar_t(0));
   scalar_t gx = 0, gy = 0, ga = 0, gb = 0, gc = 0, g_log_o = 0;
   scalar_t* __restrict trans = s.trans.data();
-  for (int64_t p = 0; p < P; ++p) {
-    const scalar_t e = s.e[p];
-    if (!(e >= r.skip_below)) continue;
-    const Hit<scalar_t> h = pixel_hit(e, g.cap, r);
+  gather_reached(g, r, s);
+  scalar_t* __restrict qs = b.q.data();
+  for (int64_t i = 0; i < s.num_reached; ++i)  // independent of each other, as the exponentials
+    qs[i] = dot(b.g_color.data() + s.reached[i] * C, g.color, C);
+  for (int64_t i = 0; i < s.num_reached; ++i) {
+    const int64_t p = s.reached[i];
+    const Hit<scalar_t> h = pixel_hit(s.raw[i], g.cap, r);
     if (h.alpha == scalar_t(0)) continue;
     const scalar_t one_minus = scalar_t(1) - h.alpha;
     const scalar_t t_after = trans[p] * one_minus;
@@ -395,7 +437,7 @@ void backward_pair(const Splat<scalar_t>& g, int64_t C, const Rules<scalar_t>& r
     }
     const scalar_t w = h.alpha * trans[p];
     const scalar_t* __restrict gpix = b.g_color.data() + p * C;
-    const scalar_t q = dot(gpix, g.color, C);
+    const scalar_t q = qs[i];
     for (int64_t ch = 0; ch < C; ++ch) g_col[ch] += w * gpix[ch];
     b.so_far[p] += w * q;
     const scalar_t rest = b.rest0[p] - b.so_far[p];
@@ -496,10 +538,4 @@ std::vector<at::Tensor> backward(const at::Tensor& means2d, const at::Tensor& co
     });
   });
   return {g_geom.slice(1, 0, 2), g_geom.slice(1, 2, 5), g_geom.select(1, 5), g_colors};
-}
-
-PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("bin_tiles", &bin_tiles, "Bin depth-sorted Gaussians into tiles");
-  m.def("forward", &forward, "Composite tiles front to back");
-  m.def("backward", &backward, "Gradients of forward, deterministic for any thread count");
 }

@@ -248,6 +248,7 @@ def kitti_real_native(results: Path) -> str:
 SPEND_RUNS = (("320 px cap (320×97)", "kitti-real-native", 0),
               ("320 px cap, seed 1", "kitti-real-native", 1),
               ("no cap (620×188): today's `small`", "kitti-real-nocap", 0),
+              ("no cap, seed 1", "kitti-real-nocap", 1),
               ("320 px cap, 2× Gaussians (voxel 0.5 m, 48k–72k)", "kitti-real-gauss2x", 0))
 SPEND_METRICS = ("AUGRC all", "AUGRC camera", "mIoU-19", "mIoU-19 camera")
 
@@ -262,8 +263,9 @@ def splatlabel_runs(results: Path, directory: str, seed: int) -> dict[str, dict]
 
 def spend_the_speed(results: Path) -> str:
     """Means over the real sequences of each training variant (one seed) and train seconds."""
-    measured = [(name, splatlabel_runs(results, d, seed)) for name, d, seed in SPEND_RUNS
-                if (results / d / "report.json").is_file()]
+    measured = [(name, runs) for name, d, seed in SPEND_RUNS
+                if (results / d / "report.json").is_file()
+                and (runs := splatlabel_runs(results, d, seed))]
     scenes = sorted(set.intersection(*(set(runs) for _, runs in measured)))
     rows = []
     for name, runs in measured:
@@ -272,7 +274,8 @@ def spend_the_speed(results: Path) -> str:
         rows.append([name, *(f"{v:.2f}" for v in means), f"{train:.0f}"])
     per_scene = [[s, *(f"{runs[s]['headline']['mIoU-19 camera']:.2f}" for _, runs in measured)]
                  for s in scenes]
-    return "\n".join([wrapped(f"From `results/{{{','.join(d for _, d, _ in SPEND_RUNS)}}}/"
+    folders = ",".join(dict.fromkeys(d for _, d, _ in SPEND_RUNS))
+    return "\n".join([wrapped(f"From `results/{{{folders}}}/"
                                "report.json`. Means over the sequences of one training seed; "
                                "train s: the train stage's mean seconds in that run."), "",
                        markdown_table(["training", *SPEND_METRICS, "train s"], rows), "",

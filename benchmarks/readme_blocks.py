@@ -27,6 +27,8 @@ from quality_report import (
     variance_table,
     variant_table,
 )
+from quality_runs import LabellerRun
+from quality_scoring import headline
 from segmenter_errors import headline_table as error_structure_table
 from suites import ABLATIONS, DEGRADE_RULE, SUITES, Suite
 
@@ -223,24 +225,28 @@ def backend_cells(native: dict, torch_: dict, metric: str) -> str:
     return f"{a['mean']:.2f} / {b['mean']:.2f} ({a['mean'] - b['mean']:+.2f}; std {spread:.2f})"
 
 
+def over_sequences(variance: dict, scenes: list[str]) -> dict[str, dict[str, float]]:
+    """metric -> the mean of the sequences' seed means and the largest seed std of any."""
+    return {m: {"mean": statistics.mean(variance[s][m]["mean"] for s in scenes),
+                "std": max(variance[s][m]["std"] for s in scenes)} for m in BACKEND_METRICS}
+
+
 def kitti_real_native(results: Path) -> str:
     """SplatLabel's seed means with the native renderer against pure torch's, per sequence."""
-    source = f"{KITTI_REAL}-native/report.json"
-    native = json.loads((results / source).read_text())["variance"]
-    torch_ = json.loads((results / KITTI_REAL / "report.json").read_text())["variance"]
+    name = f"{KITTI_REAL}-native"
+    native = quality_result(results, name).judgement.variance
+    torch_ = quality_result(results, KITTI_REAL).judgement.variance
     scenes = [s for s in torch_ if s in native]
     rows = [[s, *(backend_cells(native[s], torch_[s], m) for m in BACKEND_METRICS)]
             for s in scenes]
-    means = {m: {"mean": statistics.mean(native[s][m]["mean"] for s in scenes),
-                 "std": max(native[s][m]["std"] for s in scenes)} for m in BACKEND_METRICS}
-    means_t = {m: {"mean": statistics.mean(torch_[s][m]["mean"] for s in scenes),
-                   "std": max(torch_[s][m]["std"] for s in scenes)} for m in BACKEND_METRICS}
-    rows.append(["mean", *(backend_cells(means, means_t, m) for m in BACKEND_METRICS)])
-    return "\n".join([json_source(source, f" Against `results/{KITTI_REAL}/`: SplatLabel's "
-                                  "mean over its two training seeds, native / pure torch "
-                                  "(difference; the larger seed std of the two runs, on the "
-                                  "mean row the largest of any sequence)."), "", markdown_table(
-        ["sequence", *(f"{m}: native / torch" for m in BACKEND_METRICS)], rows)])
+    means = over_sequences(native, scenes), over_sequences(torch_, scenes)
+    rows.append(["mean", *(backend_cells(*means, m) for m in BACKEND_METRICS)])
+    return "\n".join([json_source(f"{name}/report.json", f" Against `results/{KITTI_REAL}/`: "
+                                  "SplatLabel's mean over its two training seeds, native / pure "
+                                  "torch (difference; the larger seed std of the two runs, on "
+                                  "the mean row the largest of any sequence)."), "",
+                       markdown_table(["sequence", *(f"{m}: native / torch"
+                                                     for m in BACKEND_METRICS)], rows)])
 
 
 # The training variants measured on the real suite, each a results directory of quality.py:
@@ -253,26 +259,26 @@ SPEND_RUNS = (("320 px cap (320×97)", "kitti-real-native", 0),
 SPEND_METRICS = ("AUGRC all", "AUGRC camera", "mIoU-19", "mIoU-19 camera")
 
 
-def splatlabel_runs(results: Path, directory: str, seed: int) -> dict[str, dict]:
-    """scene -> the SplatLabel run of that training seed (no ablation variant)."""
-    report = json.loads((results / directory / "report.json").read_text())
-    return {name: run for name, scene in report["scenes"].items() for run in scene["runs"]
-            if run["labeller"] == "splatlabel" and run["seed"] == seed
-            and run["variant"] is None and run["status"] == "ok"}
+def runs_of_seed(results: Path, name: str, seed: int) -> dict[str, LabellerRun]:
+    """scene -> the SplatLabel run of that training seed in a report (no ablation variant)."""
+    return {scene.spec.name: run for scene in quality_result(results, name).report.scenes
+            for run in scene.runs
+            if run.ok and run.labeller == "splatlabel" and run.seed == seed
+            and run.role != "ablation"}
 
 
 def spend_the_speed(results: Path) -> str:
     """Means over the real sequences of each training variant (one seed) and train seconds."""
     measured = [(name, runs) for name, d, seed in SPEND_RUNS
                 if (results / d / "report.json").is_file()
-                and (runs := splatlabel_runs(results, d, seed))]
+                and (runs := runs_of_seed(results, d, seed))]
     scenes = sorted(set.intersection(*(set(runs) for _, runs in measured)))
     rows = []
     for name, runs in measured:
-        means = [statistics.mean(runs[s]["headline"][m] for s in scenes) for m in SPEND_METRICS]
-        train = statistics.mean(runs[s]["stages"]["train"] for s in scenes)
+        means = [statistics.mean(headline(runs[s])[m] for s in scenes) for m in SPEND_METRICS]
+        train = statistics.mean(runs[s].stages["train"] for s in scenes)
         rows.append([name, *(f"{v:.2f}" for v in means), f"{train:.0f}"])
-    per_scene = [[s, *(f"{runs[s]['headline']['mIoU-19 camera']:.2f}" for _, runs in measured)]
+    per_scene = [[s, *(f"{headline(runs[s])['mIoU-19 camera']:.2f}" for _, runs in measured)]
                  for s in scenes]
     folders = ",".join(dict.fromkeys(d for _, d, _ in SPEND_RUNS))
     return "\n".join([wrapped(f"From `results/{{{folders}}}/"

@@ -25,30 +25,33 @@ import tempfile
 import time
 from pathlib import Path
 
-from quality_runs import job_args, stage_seconds
+from quality_runs import job_args
 from run_record import close_record, uptime
 from suites import KITTI_REAL, shared_data_dir
 
+from splatlabel.render.native import MODE_ENV
+
 SEQUENCES = shared_data_dir() / "semantickitti-mini" / "sequences"
-MODES = {"torch": "off", "native": "on"}  # backend -> $SPLATLABEL_NATIVE_RENDER
+MODES = {"torch": "off", "native": "on"}  # backend -> its MODE_ENV value
 SEED = 0
 UNSHARED_FLAGS = ("--cluster.share_cores", "false")
 
 
 def start_job(seq_dir: Path, store: Path, backend: str, flags: tuple[str, ...]):
     """A label job in the background (its output in store.log)."""
-    env = os.environ | {"SPLATLABEL_NATIVE_RENDER": MODES[backend]}
+    env = os.environ | {MODE_ENV: MODES[backend]}
     args = job_args(seq_dir, store, KITTI_REAL, SEED, flags)
-    log = open(store.with_suffix(".log"), "w")
-    return subprocess.Popen([sys.executable, *args], env=env, stdout=log,
-                            stderr=subprocess.STDOUT)
+    with open(store.with_suffix(".log"), "w") as log:  # the child keeps its own copy
+        return subprocess.Popen([sys.executable, *args], env=env, stdout=log,
+                                stderr=subprocess.STDOUT)
 
 
 def train_figures(store: Path, seq: str) -> dict:
-    """The train stage's seconds and the fewest threads it was given."""
-    manifest = next((store / "work" / seq / "train").glob("*/_manifest.json"))
-    phases = json.loads(manifest.read_text())["timing"]["phases"]
-    return {"train_s": stage_seconds(store, seq)["train"], "steps_s": phases["steps"],
+    """The train stage's seconds and the fewest threads it was given (the one chunk's unit)."""
+    (manifest,) = (store / "work" / seq / "train").glob("*/_manifest.json")
+    timing = json.loads(manifest.read_text())["timing"]
+    phases = timing["phases"]
+    return {"train_s": timing["duration_s"], "steps_s": phases["steps"],
             "threads": phases["threads"], "threads_fewest": phases.get("threads_fewest")}
 
 

@@ -451,6 +451,20 @@ def awkward_scene(n: int, seed: int, dtype=torch.float64):
     return means, quats, scales, opacities
 
 
+PROJECTED = ("means2d", "conics", "covars2d", "depths")  # the projection's differentiable outputs
+
+
+def projected_grads(project, leaves, seed: int):
+    """(Projection, grads of means/quats/scales) of project(*leaves) under a random linear loss
+    of its differentiable outputs."""
+    params = [t.detach().clone().requires_grad_(i < 3) for i, t in enumerate(leaves)]
+    proj = project(*params)
+    g = torch.Generator().manual_seed(seed)
+    outputs = [getattr(proj, name) for name in PROJECTED]
+    sum((t * torch.randn(t.shape, generator=g, dtype=t.dtype)).sum() for t in outputs).backward()
+    return proj, [p.grad for p in params[:3]]
+
+
 def project_both(module, leaves, seed: int):
     """{name: (Projection, grads of means/quats/scales)} of the extension and pure torch."""
     from splatlabel.render.native_project import project_native
@@ -461,23 +475,14 @@ def project_both(module, leaves, seed: int):
                                                 GSPLAT_RULES, module),
             "torch": lambda *x: project_gaussians(*x, viewmat, K, WIDTH, HEIGHT, 0.01, 1e10,
                                                   GSPLAT_RULES)}
-    results = {}
-    for name, fn in runs.items():
-        params = [t.detach().clone().requires_grad_(i < 3) for i, t in enumerate(leaves)]
-        proj = fn(*params)
-        g = torch.Generator().manual_seed(seed)
-        loss = sum((t * torch.randn(t.shape, generator=g, dtype=t.dtype)).sum()
-                   for t in (proj.means2d, proj.conics, proj.covars2d, proj.depths))
-        loss.backward()
-        results[name] = (proj, [p.grad for p in params[:3]])
-    return results
+    return {name: projected_grads(fn, leaves, seed) for name, fn in runs.items()}
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_projection_matches_torch_in_float64(module, seed):
     results = project_both(module, awkward_scene(120, seed), seed)
     (mine, my_grads), (theirs, their_grads) = results["native"], results["torch"]
-    for name in ("means2d", "conics", "covars2d", "depths"):
+    for name in PROJECTED:
         a, b = getattr(mine, name), getattr(theirs, name)
         assert torch.allclose(a, b, rtol=F64_VALUES, atol=F64_VALUES), name
     assert torch.equal(mine.radii, theirs.radii) and torch.equal(mine.visible, theirs.visible)
@@ -491,17 +496,15 @@ def test_float32_projection_equals_the_precise_torch_path(module):
     from splatlabel.render.rasterize import _project_precise
 
     leaves = awkward_scene(300, 5, torch.float32)
-    mine = project_both(module, leaves, 5)["native"]
+    mine, my_grads = project_both(module, leaves, 5)["native"]
     K, viewmat = camera(torch.float32)
-    params = [t.detach().clone().requires_grad_(i < 3) for i, t in enumerate(leaves)]
-    theirs = _project_precise(*params, viewmat, K, WIDTH, HEIGHT, 0.01, 1e10, GSPLAT_RULES)
-    g = torch.Generator().manual_seed(5)
-    sum((t * torch.randn(t.shape, generator=g)).sum()
-        for t in (theirs.means2d, theirs.conics, theirs.covars2d, theirs.depths)).backward()
-    for name in ("means2d", "conics", "covars2d", "depths", "radii", "visible"):
-        assert torch.equal(getattr(mine[0], name), getattr(theirs, name)), name
-    for a, p in zip(mine[1], params[:3], strict=True):
-        assert torch.allclose(a, p.grad, rtol=1e-6, atol=1e-6 * float(p.grad.abs().max()))
+    theirs, their_grads = projected_grads(
+        lambda *x: _project_precise(*x, viewmat, K, WIDTH, HEIGHT, 0.01, 1e10, GSPLAT_RULES),
+        leaves, 5)
+    for name in (*PROJECTED, "radii", "visible"):
+        assert torch.equal(getattr(mine, name), getattr(theirs, name)), name
+    for a, b in zip(my_grads, their_grads, strict=True):
+        assert torch.allclose(a, b, rtol=1e-6, atol=1e-6 * float(b.abs().max()))
 
 
 def test_projection_gradcheck_float64(module):

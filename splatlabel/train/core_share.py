@@ -53,15 +53,12 @@ def fair_share(asked: int, cores: int, asked_by_all: int) -> int:
     return max(1, min(asked, cores * asked // asked_by_all))
 
 
-def live_requests(registry: Path, own: Path | None = None) -> list[int]:
+def live_requests(registry: Path) -> list[int]:
     """The threads asked for by the trainings registered in `registry` whose process still holds
-    its entry's lock (`own`, this process's entry, is counted without trying its lock). Entries
-    nobody holds are removed."""
+    its entry's lock (a held lock refuses a second one, from this process too). Entries nobody
+    holds are removed."""
     asked = []
     for entry in sorted(registry.glob(f"*{ENTRY_SUFFIX}")):
-        if entry == own:
-            asked.append(read_request(entry))
-            continue
         try:
             with open(entry) as handle:
                 try:
@@ -120,8 +117,9 @@ class CoreShare:
 
     def adjust(self) -> int:
         """Sets and returns this training's share now."""
-        asked_by_all = sum(live_requests(self.registry, own=self.entry))
-        self.set_threads(fair_share(self.asked, self.cores, max(asked_by_all, self.asked)))
+        # its own entry is among the live ones, unless someone removed the file
+        asked_by_all = max(sum(live_requests(self.registry)), self.asked)
+        self.set_threads(fair_share(self.asked, self.cores, asked_by_all))
         return self.threads
 
     def set_threads(self, threads: int) -> None:

@@ -161,30 +161,22 @@ struct TilePixels {
   }
 };
 
-// Calls visit(p) for each pixel p of the tile, in row-major order, whose exponent of g (left in
-// s.e[p]) passes skip_below. Every pixel of the tile is tested: a whole tile's exponents are one
-// vectorised loop, cheaper than bounding each Gaussian's pixels first.
-template <typename scalar_t, typename Visit>
-inline void for_reached_pixels(const Splat<scalar_t>& g, const Rules<scalar_t>& r,
-                               TilePixels<scalar_t>& s, Visit visit) {
-  const int64_t P = static_cast<int64_t>(s.e.size());
-  tile_exponents(g, s.px.data(), s.py.data(), s.bias.data(), P, s.e.data());
-  const scalar_t* __restrict e = s.e.data();
-  for (int64_t p = 0; p < P; ++p) {
-    if (e[p] >= r.skip_below) visit(p);
-  }
-}
-
-// Lists the pixels g reaches (s.reached, s.num_reached) with their raw alpha (s.raw). The
-// exponentials are taken in a loop of their own: independent of each other, they overlap, while
-// the compositing that follows is a chain of dependent steps per pixel.
+// Lists the pixels of the tile g reaches (s.reached, s.num_reached, in pixel order: exponent
+// left in s.e passes skip_below) with their raw alpha (s.raw). Every pixel is tested: a whole
+// tile's exponents are one vectorised loop, cheaper than bounding each Gaussian's pixels first.
+// The exponentials are taken in a loop of their own: independent of each other, they overlap,
+// while the compositing that follows is a chain of dependent steps per pixel.
 template <typename scalar_t>
 inline void gather_reached(const Splat<scalar_t>& g, const Rules<scalar_t>& r,
                            TilePixels<scalar_t>& s) {
-  int64_t n = 0;
-  int64_t* __restrict reached = s.reached.data();
-  for_reached_pixels(g, r, s, [&](int64_t p) { reached[n++] = p; });
+  const int64_t P = static_cast<int64_t>(s.e.size());
+  tile_exponents(g, s.px.data(), s.py.data(), s.bias.data(), P, s.e.data());
   const scalar_t* __restrict e = s.e.data();
+  int64_t* __restrict reached = s.reached.data();
+  int64_t n = 0;
+  for (int64_t p = 0; p < P; ++p) {
+    if (e[p] >= r.skip_below) reached[n++] = p;
+  }
   scalar_t* __restrict raw = s.raw.data();
   for (int64_t i = 0; i < n; ++i) raw[i] = raw_alpha(e[reached[i]]);
   s.num_reached = n;

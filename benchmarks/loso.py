@@ -10,21 +10,28 @@ are chosen on real data:
   takes the argmax of p_g^w · p_v^(1-w) of the Gaussians' vote and the views' posterior, with
   the fused maximum as its confidence;
 * the completion's ``confidence_scale``: a point no view saw takes the geometric classifier's
-  class with confidence ``scale x probability``, which decides where it ranks among the others.
+  class with confidence ``scale x probability``, which decides where it ranks among the others;
+* the shape checks' thresholds (`splatlabel.extract.shapes`): the column share that makes a
+  vegetation point a trunk, the height a vehicle cluster must reach, and the confidence scale
+  of the points they relabel.
 
-Both are re-applied exactly from the run's files: the Gaussians' vote (``gaussian_probs`` of the
-Parquet point tables), the views' top classes and the completion (the store's ``views`` unit);
-at the pipeline's defaults the rebuilt labels equal the written ones (checked, the count of
-points that differ is printed). For each sequence held out in turn, the (w, scale) pair with the
-lowest AUGRC(all), averaged over SplatLabel's seeds and the other sequences, is chosen, and every
-run is scored on the held-out sequence at that pair. Views+completion has no Gaussians: only its
-scale is refitted (on its own AUGRC). In-sample figures are at the defaults. Prints Markdown;
-``--json`` keeps every figure.
+All are re-applied exactly from the run's files: the Gaussians' vote (``gaussian_probs`` of the
+Parquet point tables), the views' top classes, the completion and the shape evidence (the
+store's ``views`` unit), on every point of each labelled frame (a vehicle cluster holds points
+without ground truth too); at the pipeline's defaults the rebuilt labels equal the written ones
+(checked, the count of points that differ is printed). For each sequence held out in turn, the
+(w, scale) pair with the lowest AUGRC(all), averaged over SplatLabel's seeds and the other
+sequences, is chosen with the checks at their defaults, then the checks' thresholds at that
+pair the same way, and every run is scored on the held-out sequence at the fold's constants.
+Views+completion has no Gaussians: only its completion scale is refitted (on its own AUGRC);
+its shape checks stay at the defaults the run was written with.
+In-sample figures are at the defaults. Prints Markdown; ``--json`` keeps every figure.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import statistics
 import sys
@@ -36,14 +43,20 @@ import pyarrow.parquet as pq
 from suites import KITTI_REAL, shared_data_dir
 
 from pipeline.files import (
+    COMPLETION_ALTERNATIVE_FILE,
     COMPLETION_LABELS_FILE,
     COMPLETION_PROBABILITY_FILE,
+    SHAPE_COLUMN_FILE,
+    SHAPE_HEIGHT_FILE,
     VIEW_CLASSES_FILE,
     VIEW_PROBS_FILE,
 )
 from pipeline.frame_arrays import (
+    COMPLETION_ALTERNATIVE,
     COMPLETION_LABELS,
     COMPLETION_PROBABILITY,
+    SHAPE_COLUMN,
+    SHAPE_HEIGHT,
     read_frame_arrays,
     view_top_arrays,
 )
@@ -51,12 +64,15 @@ from splatlabel.classes import CLASS_SETS, raw_to_index
 from splatlabel.data import open_sequence
 from splatlabel.eval.confusion import evaluate_set
 from splatlabel.eval.points import PointEvalConfig, frame_domains, gather_points, labelled_frames
+from splatlabel.eval.predictions import read_point_predictions
 from splatlabel.eval.selective import iou_risk_curves, rank_points
 from splatlabel.eval.tables import markdown_table
 from splatlabel.eval.verdicts import HYBRID  # folder and run name of the no-Gaussians baseline
-from splatlabel.extract.completion import BELOW_ONE
+from splatlabel.extract.completion import BELOW_ONE, Completion
 from splatlabel.extract.config import DEFAULT as DEFAULT_EXTRACT
 from splatlabel.extract.fusion import fuse
+from splatlabel.extract.shapes import ShapeEvidence, ShapeFindings, apply_shapes, find_shapes
+from splatlabel.extract.views import ViewPosterior
 from splatlabel.extract.writers import PARQUET_DIR
 
 DEFAULT_SCALE = DEFAULT_EXTRACT.completion.confidence_scale  # the scale the runs were written at
@@ -77,9 +93,73 @@ def scores(gt: np.ndarray, pred: np.ndarray, confidence: np.ndarray) -> tuple[fl
     return curves.augrc, miou
 
 
+ShapeParams = tuple[float, float, float]  # (column_share_min, vehicle_min_height_m, scale)
+SHAPES = DEFAULT_EXTRACT.shapes
+DEFAULT_SHAPES: ShapeParams = (SHAPES.column_share_min, SHAPES.vehicle_min_height_m,
+                               SHAPES.confidence_scale)
+COLUMN_SHARES = (0.35, 0.45, 0.55)  # the trunk's column share candidates
+VEHICLE_HEIGHTS = (1.0, 1.1, 1.2, 1.3, 1.4, 1.5)  # the vehicle height candidates, metres
+SHAPE_SCALES = (0.1, 0.3, 0.5)  # the relabelled points' confidence scale candidates
+
+
+def shape_config(params: ShapeParams):
+    """The default ShapeConfig with the three refitted thresholds `params`."""
+    share, height, scale = params
+    return replace(SHAPES, column_share_min=share, vehicle_min_height_m=height,
+                   confidence_scale=scale)
+
+
+@dataclass
+class FrameInputs:
+    """One labelled frame of a SplatLabel store, over all its points: what rebuilds its labels."""
+
+    points: np.ndarray  # float32 [N, 3] the scan, LiDAR coordinates
+    keep: np.ndarray  # bool [N] the points with ground truth (their order is the evaluation's)
+    gaussian: np.ndarray  # float32 [N, K19] the Gaussians' vote
+    posterior: ViewPosterior  # the views' top classes
+    completion: Completion  # the geometry's class and probability
+    evidence: ShapeEvidence  # heights and column shares
+    written: tuple[np.ndarray, np.ndarray]  # (class index, confidence) [N] as written
+    fused: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # weight
+    # -> (class, confidence) of the seen points, computed once per weight
+    findings: dict[float, ShapeFindings] = field(default_factory=dict)  # weight -> findings
+
+    def fused_labels(self, weight: float) -> tuple[np.ndarray, np.ndarray]:
+        """(class, confidence) of the points a view saw, with the fusion at `weight`."""
+        if weight not in self.fused:
+            seen = self.posterior.classes[:, 0] >= 0
+            fused = fuse(self.gaussian[seen], self.posterior.classes[seen],
+                         self.posterior.probs[seen],
+                         replace(DEFAULT_EXTRACT.fusion, gaussian_weight=weight))
+            self.fused[weight] = (fused.argmax(axis=1), fused.max(axis=1))
+        return self.fused[weight]
+
+    def before_shapes(self, weight: float, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        """(class, confidence) [N] from the fusion at `weight` and the completion at `scale`;
+        points that neither labels keep the written values."""
+        index, confidence = self.written[0].copy(), self.written[1].copy()
+        seen = self.posterior.classes[:, 0] >= 0
+        index[seen], confidence[seen] = self.fused_labels(weight)
+        done = ~seen & (self.completion.labels >= 0)
+        index[done] = self.completion.labels[done]
+        confidence[done] = scale * np.minimum(self.completion.probability[done], BELOW_ONE)
+        return index, confidence
+
+    def labels(self, weight: float, scale: float,
+               shapes: ShapeParams) -> tuple[np.ndarray, np.ndarray]:
+        """(class, confidence) of the kept points with the shape checks at `shapes`; the
+        checks' findings (the clusters) depend on the weight only and are kept per weight."""
+        index, confidence = self.before_shapes(weight, scale)
+        if weight not in self.findings:
+            self.findings[weight] = find_shapes(index, self.points, self.evidence, SHAPES,
+                                                self.posterior, self.completion)
+        apply_shapes(index, confidence, self.findings[weight], shape_config(shapes))
+        return index[self.keep], confidence[self.keep]
+
+
 @dataclass
 class ScoredRun:
-    """One labeller run on one sequence, with what the two constants change marked.
+    """One labeller run on one sequence, with what the constants change marked.
 
     All arrays cover the sequence's labelled points in the class set, in evaluation order."""
 
@@ -89,37 +169,29 @@ class ScoredRun:
     camera: np.ndarray  # bool [M] the evaluator's camera domain
     completed: np.ndarray  # bool [M] labelled by the completion (no view saw the point)
     completion_probability: np.ndarray  # float32 [M] the classifier's probability there
-    seen: np.ndarray | None = None  # bool [M] a view saw the point (fused); None: no fusion
-    gaussian_probs: np.ndarray | None = None  # float32 [S, K19] the Gaussians' vote (seen rows)
-    view_classes: np.ndarray | None = None  # int64 [S, k] the views' top classes (seen rows)
-    view_probs: np.ndarray | None = None  # float32 [S, k] their probabilities
-    fused: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # weight ->
-    # (class, confidence) [S] of the seen points, computed once per weight
+    frames: list[FrameInputs] | None = None  # SplatLabel: every labelled frame; None: no
+    # fusion and no shape checks (views+completion)
 
-    def fused_labels(self, weight: float) -> tuple[np.ndarray, np.ndarray]:
-        """(class-set index, confidence) [S] of the seen points with the fusion at `weight`."""
-        if weight not in self.fused:
-            cfg = replace(DEFAULT_EXTRACT.fusion, gaussian_weight=weight)
-            fused = fuse(self.gaussian_probs, self.view_classes, self.view_probs, cfg)
-            self.fused[weight] = (CLASS_SETS[CLASS_SET].map_indices(fused.argmax(axis=1)),
-                                  fused.max(axis=1))
-        return self.fused[weight]
-
-    def labels(self, weight: float, scale: float) -> tuple[np.ndarray, np.ndarray]:
-        """(pred, confidence) [M] with the fusion at `weight` and the completion at `scale`."""
+    def labels(self, weight: float, scale: float,
+               shapes: ShapeParams = DEFAULT_SHAPES) -> tuple[np.ndarray, np.ndarray]:
+        """(pred, confidence) [M] with the fusion at `weight`, the completion at `scale` and
+        the shape checks at `shapes` (the last two only where the run has them)."""
+        if self.frames is not None:
+            parts = [frame.labels(weight, scale, shapes) for frame in self.frames]
+            pred = CLASS_SETS[CLASS_SET].map_indices(np.concatenate([p for p, _ in parts]))
+            return pred, np.concatenate([c for _, c in parts])
         pred, confidence = self.pred.copy(), self.confidence.copy()
         confidence[self.completed] = scale * np.minimum(
             self.completion_probability[self.completed], BELOW_ONE)
-        if self.seen is not None:
-            pred[self.seen], confidence[self.seen] = self.fused_labels(weight)
         return pred, confidence
 
-    def augrc(self, weight: float, scale: float) -> float:
-        return scores(self.gt, *self.labels(weight, scale))[0]
+    def augrc(self, weight: float, scale: float, shapes: ShapeParams = DEFAULT_SHAPES) -> float:
+        return scores(self.gt, *self.labels(weight, scale, shapes))[0]
 
-    def figures(self, weight: float, scale: float) -> dict[str, float]:
-        """The four FIGURES at (weight, scale)."""
-        pred, confidence = self.labels(weight, scale)
+    def figures(self, weight: float, scale: float,
+                shapes: ShapeParams = DEFAULT_SHAPES) -> dict[str, float]:
+        """The four FIGURES at (weight, scale, shapes)."""
+        pred, confidence = self.labels(weight, scale, shapes)
         augrc_all, miou_all = scores(self.gt, pred, confidence)
         cam = self.camera
         augrc_camera, miou_camera = scores(self.gt[cam], pred[cam], confidence[cam])
@@ -140,15 +212,9 @@ def views_unit(store: Path, seq) -> Path:
     return units[0]
 
 
-def kept(seq, frames: list[int], per_frame: dict[int, np.ndarray]) -> np.ndarray:
-    """Per-frame arrays over all points, cut to the labelled points in evaluation order (as
-    `gather_points` keeps them)."""
-    return np.concatenate([per_frame[i][raw_to_index(seq.semantic(i)) >= 0] for i in frames])
-
-
-def store_arrays(store: Path, seq, frames: list[int]) -> dict[str, np.ndarray]:
-    """The views unit's top classes and probabilities, the completion's class and probability
-    and the Parquet tables' Gaussian vote of each labelled point (evaluation order)."""
+def store_frames(store: Path, seq, frames: list[int]) -> list[FrameInputs]:
+    """Every labelled frame's FrameInputs from the views unit's files, the Parquet tables'
+    Gaussian vote and the written labels."""
     unit = views_unit(store, seq)
     lengths = {i: seq.num_points(i) for i in frames}
     classes_kind, probs_kind = view_top_arrays(DEFAULT_EXTRACT.fusion.top_k)
@@ -157,25 +223,30 @@ def store_arrays(store: Path, seq, frames: list[int]) -> dict[str, np.ndarray]:
                                      ("probs", VIEW_PROBS_FILE, probs_kind),
                                      ("geometry", COMPLETION_LABELS_FILE, COMPLETION_LABELS),
                                      ("probability", COMPLETION_PROBABILITY_FILE,
-                                      COMPLETION_PROBABILITY))}
-    tables = store / "sequences" / seq.path.name / PARQUET_DIR / "points"
-    read["gaussian"] = {}
+                                      COMPLETION_PROBABILITY),
+                                     ("alternative", COMPLETION_ALTERNATIVE_FILE,
+                                      COMPLETION_ALTERNATIVE),
+                                     ("height", SHAPE_HEIGHT_FILE, SHAPE_HEIGHT),
+                                     ("column", SHAPE_COLUMN_FILE, SHAPE_COLUMN))}
+    pred_dir = store / "sequences" / seq.path.name
+    tables = pred_dir / PARQUET_DIR / "points"
+    out = []
     for i in frames:
-        path = tables / f"{seq.frame_ids[i]}.parquet"
-        column = pq.read_table(path, columns=["gaussian_probs"])["gaussian_probs"]
-        flat = np.asarray(column.combine_chunks().flatten(), dtype=np.float32)
-        read["gaussian"][i] = flat.reshape(lengths[i], -1)
-    return {name: kept(seq, frames, values) for name, values in read.items()}
-
-
-def splatlabel_run(points, arrays: dict[str, np.ndarray], camera: np.ndarray) -> ScoredRun:
-    """A SplatLabel store's ScoredRun (gathered points, its store_arrays)."""
-    seen = arrays["classes"][:, 0] >= 0
-    return ScoredRun(points.gt19, points.pred19, points.confidence, camera,
-                     ~seen & (arrays["geometry"] >= 0),
-                     arrays["probability"].astype(np.float32), seen,
-                     arrays["gaussian"][seen], arrays["classes"][seen].astype(np.int64),
-                     arrays["probs"][seen].astype(np.float32))
+        column = pq.read_table(tables / f"{seq.frame_ids[i]}.parquet",
+                               columns=["gaussian_probs"])["gaussian_probs"]
+        gaussian = np.asarray(column.combine_chunks().flatten(), dtype=np.float32)
+        written = read_point_predictions(pred_dir, seq.frame_ids[i], lengths[i])
+        out.append(FrameInputs(
+            np.asarray(seq.scan(i))[:, :3], raw_to_index(seq.semantic(i)) >= 0,
+            gaussian.reshape(lengths[i], -1),
+            ViewPosterior(read["classes"][i].astype(np.int64),
+                          read["probs"][i].astype(np.float32)),
+            Completion(read["geometry"][i], read["probability"][i].astype(np.float32),
+                       read["alternative"][i]),
+            ShapeEvidence(read["height"][i].astype(np.float32),
+                          read["column"][i].astype(np.float32)),
+            (written.index.copy(), written.confidence.copy())))
+    return out
 
 
 def scene_runs(scene_dir: Path, seq) -> dict[str, ScoredRun]:
@@ -188,12 +259,15 @@ def scene_runs(scene_dir: Path, seq) -> dict[str, ScoredRun]:
         if (pred_dir / "predictions").is_dir():
             points = gather_points(seq, pred_dir, frames, masks=masks)
             name = f"{SPLATLABEL_PREFIX}{store.name.removeprefix(STORE_PREFIX)}"
-            arrays = store_arrays(store, seq, frames)
-            runs[name] = splatlabel_run(points, arrays, points.domains["camera"])
+            nothing = np.zeros(points.gt19.size, dtype=bool)
+            runs[name] = ScoredRun(points.gt19, points.pred19, points.confidence,
+                                   points.domains["camera"], nothing,
+                                   nothing.astype(np.float32), store_frames(store, seq, frames))
     voting = gather_points(seq, scene_dir / "voting", frames, masks=masks)
     hybrid = gather_points(seq, scene_dir / HYBRID, frames, masks=masks)
     completed = (voting.pred19 < 0) & (hybrid.pred19 >= 0)
-    # the written confidence is scale x probability (below one) on the completed points
+    # the written confidence is scale x probability (below one) on the completed points (x the
+    # shape checks' scale where they relabelled one: folded into the probability, as written)
     probability = np.where(completed, hybrid.confidence / DEFAULT_SCALE, 0).astype(np.float32)
     runs[HYBRID] = ScoredRun(hybrid.gt19, hybrid.pred19, hybrid.confidence,
                              hybrid.domains["camera"], completed, probability)
@@ -205,34 +279,76 @@ def scene_runs(scene_dir: Path, seq) -> dict[str, ScoredRun]:
 
 def candidates(run: ScoredRun, weights: tuple[float, ...],
                scales: tuple[float, ...]) -> dict[tuple[float, float], float]:
-    """(weight, scale) -> AUGRC(all); a run without fusion varies only in scale."""
-    grid = weights if run.seen is not None else (DEFAULT_WEIGHT,)
+    """(weight, scale) -> AUGRC(all) with the checks at their defaults; a run without fusion
+    varies only in scale."""
+    grid = weights if run.frames is not None else (DEFAULT_WEIGHT,)
     return {(w, c): run.augrc(w, c) for w in grid for c in scales}
 
 
+def shape_candidates(run: ScoredRun, pair: tuple[float, float]
+                     ) -> dict[ShapeParams, float]:
+    """ShapeParams -> AUGRC(all) at the (weight, scale) `pair`; empty for a run without
+    checks."""
+    if run.frames is None:
+        return {}
+    return {params: run.augrc(*pair, params) for params in
+            itertools.product(COLUMN_SHARES, VEHICLE_HEIGHTS, SHAPE_SCALES)}
+
+
+def choosers(augrc: dict[str, dict[str, dict]], held_out: str, name: str) -> list[str]:
+    """The runs whose figures choose for `name`: SplatLabel's seeds for a seed, the run itself
+    otherwise."""
+    if name.startswith(SPLATLABEL_PREFIX):
+        return [n for n in augrc[held_out] if n.startswith(SPLATLABEL_PREFIX)]
+    return [name]
+
+
+def lowest_mean(values: list[dict], default: tuple) -> tuple:
+    """The key with the lowest mean over `values` (dicts of one key set); ties: the nearest
+    to `default`."""
+    return min(values[0], key=lambda key: (statistics.fmean(v[key] for v in values),
+                                           *(abs(k - d) for k, d in zip(key, default,
+                                                                        strict=True))))
+
+
 def fold_choice(augrc: dict[str, dict[str, dict]], held_out: str, name: str) -> tuple:
-    """The (weight, scale) with the lowest mean AUGRC(all) over the other sequences of the runs
-    that choose for `name`: SplatLabel's seeds for a seed, the run itself otherwise."""
-    choosers = ([n for n in augrc[held_out] if n.startswith(SPLATLABEL_PREFIX)]
-                if name.startswith(SPLATLABEL_PREFIX) else [name])
-    values = [augrc[s][n] for s in augrc if s != held_out for n in choosers if n in augrc[s]]
-    return min(values[0], key=lambda pair: (statistics.fmean(v[pair] for v in values),
-                                            abs(pair[0] - DEFAULT_WEIGHT),
-                                            abs(pair[1] - DEFAULT_SCALE)))
+    """The (weight, scale) with the lowest mean AUGRC(all) over the other sequences."""
+    values = [augrc[s][n] for s in augrc if s != held_out
+              for n in choosers(augrc, held_out, name) if n in augrc[s]]
+    return lowest_mean(values, (DEFAULT_WEIGHT, DEFAULT_SCALE))
+
+
+def shape_choice(runs: dict[str, dict[str, ScoredRun]], augrc: dict[str, dict[str, dict]],
+                 held_out: str, name: str, pair: tuple[float, float],
+                 cache: dict) -> ShapeParams | None:
+    """The ShapeParams with the lowest mean AUGRC(all) over the other sequences at `pair`;
+    None for a run without checks. `cache` keeps each (sequence, run, pair)'s grid."""
+    if runs[held_out][name].frames is None:
+        return None
+    values = []
+    for scene in runs:
+        for chooser in choosers(augrc, held_out, name):
+            if scene != held_out and chooser in runs[scene]:
+                key = (scene, chooser, pair)
+                if key not in cache:
+                    cache[key] = shape_candidates(runs[scene][chooser], pair)
+                values.append(cache[key])
+    return lowest_mean(values, DEFAULT_SHAPES)
 
 
 def loso(runs: dict[str, dict[str, ScoredRun]], augrc: dict[str, dict[str, dict]]) -> dict:
     """Per held-out sequence and run: the constants chosen on the others, and its FIGURES in
     sample (defaults) and held out (the fold's constants)."""
-    folds = {}
+    folds, cache = {}, {}
     for scene, scene_runs_ in runs.items():
         folds[scene] = {}
         for name, run in scene_runs_.items():
             weight, scale = fold_choice(augrc, scene, name)
-            folds[scene][name] = {"weight": weight if run.seen is not None else None,
-                                  "scale": scale,
-                                  "in_sample": run.figures(DEFAULT_WEIGHT, DEFAULT_SCALE),
-                                  "loso": run.figures(weight, scale)}
+            shapes = shape_choice(runs, augrc, scene, name, (weight, scale), cache)
+            folds[scene][name] = {
+                "weight": weight if run.frames is not None else None, "scale": scale,
+                "shapes": shapes, "in_sample": run.figures(DEFAULT_WEIGHT, DEFAULT_SCALE),
+                "loso": run.figures(weight, scale, shapes or DEFAULT_SHAPES)}
     return folds
 
 
@@ -254,10 +370,13 @@ def markdown(folds: dict) -> str:
     rows = []
     for scene, fold in folds.items():
         chosen = fold.get(main, {})
+        shapes = chosen.get("shapes")
         rows.append([scene, f"{chosen.get('weight') or '–'}", f"{chosen.get('scale', '–')}",
+                     " / ".join(f"{v:g}" for v in shapes) if shapes else "–",
                      *(pair(fold.get(n), f) for n in names
                        for f in ("augrc_all", "miou_camera"))])
     header = ["held-out sequence", "w chosen", "scale chosen",
+              "shapes chosen (column share / vehicle height / scale)",
               *(f"{n}: {f} in sample / LOSO" for n in names for f in ("AUGRC all",
                                                                       "mIoU camera"))]
     means = [[n, *(f"{mean_figures(folds, n, 'in_sample')[f]:.2f} / "
@@ -308,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
                     for n, grid in by_run.items()} for s, by_run in augrc.items()}
         args.json.write_text(json.dumps({
             "default_weight": DEFAULT_WEIGHT, "default_scale": DEFAULT_SCALE,
+            "default_shapes": DEFAULT_SHAPES, "column_shares": COLUMN_SHARES,
+            "vehicle_heights": VEHICLE_HEIGHTS, "shape_scales": SHAPE_SCALES,
             "weights": weights, "scales": scales, "augrc_all": flat, "folds": folds}, indent=1))
     return 0
 

@@ -38,6 +38,7 @@ from splatlabel.eval.verdicts import HYBRID, INPUT_ROW, SPLATLABEL, VOTING, fmt
 
 # the result directories whose figures the README shows (the latest run of each benchmark)
 KITTI_REAL = "kitti-real"
+KITTI_REAL_TORCH = "kitti-real-torch"  # the 320 px pure-torch run of `small` (two seeds)
 STANDARD = "standard-calibrated"
 STANDARD_ABLATIONS = "standard-seed0"  # the last standard run with ablations (`realistic` noise)
 URBAN_SEEDS = "urban-seeds0-2"
@@ -79,8 +80,12 @@ def reproduce_command(q: QualityResult) -> str:
     if names != [s.name for s in q.suite.scenes]:
         args.append(f"--scenes {','.join(names)}")
     stamp = q.report.stamp
-    if stamp is not None and stamp.preset != q.suite.splatlabel.preset:
-        args.append(f"--preset {stamp.preset}")
+    # the stamp names a measured variant's job options after the preset (stamp_now)
+    preset, *job_flags = stamp.preset.split() if stamp is not None else [None]
+    if stamp is not None and preset != q.suite.splatlabel.preset:
+        args.append(f"--preset {preset}")
+    if job_flags:
+        args.append(f"--job-args \"{' '.join(job_flags)}\"")
     if stamp is not None:
         args.append(f"--seeds {','.join(str(s) for s in stamp.seeds)}")
     variants = {r.variant for s in q.report.scenes for r in s.runs if r.role == "ablation"}
@@ -235,13 +240,13 @@ def kitti_real_native(results: Path) -> str:
     """SplatLabel's seed means with the native renderer against pure torch's, per sequence."""
     name = f"{KITTI_REAL}-native"
     native = quality_result(results, name).judgement.variance
-    torch_ = quality_result(results, KITTI_REAL).judgement.variance
+    torch_ = quality_result(results, KITTI_REAL_TORCH).judgement.variance
     scenes = [s for s in torch_ if s in native]
     rows = [[s, *(backend_cells(native[s], torch_[s], m) for m in BACKEND_METRICS)]
             for s in scenes]
     means = over_sequences(native, scenes), over_sequences(torch_, scenes)
     rows.append(["mean", *(backend_cells(*means, m) for m in BACKEND_METRICS)])
-    return "\n".join([json_source(f"{name}/report.json", f" Against `results/{KITTI_REAL}/`: "
+    return "\n".join([json_source(f"{name}/report.json", f" Against `results/{KITTI_REAL_TORCH}/`: "
                                   "SplatLabel's mean over its two training seeds, native / pure "
                                   "torch (difference; the larger seed std of the two runs, on "
                                   "the mean row the largest of any sequence)."), "",
@@ -352,17 +357,27 @@ def kitti_real_unseen(results: Path) -> str:
 
 
 def kitti_real_loso(results: Path) -> str:
-    """The fusion weight and the completion's confidence scale chosen leave-one-sequence-out
-    (results/kitti-real/loso.json, `benchmarks/loso.py`, whose tables these are)."""
+    """The fusion weight, the completion's confidence scale and the shape checks' thresholds
+    chosen leave-one-sequence-out (results/kitti-real/loso.json, `benchmarks/loso.py`, whose
+    tables these are)."""
     figures = json.loads((results / KITTI_REAL / "loso.json").read_text())
-    listed = ", ".join(f"{c:g}" for c in figures["weights"])
-    scales = ", ".join(f"{c:g}" for c in figures["scales"])
+
+    def listed(key: str) -> str:
+        return ", ".join(f"{c:g}" for c in figures[key])
+
+    share, height, scale = figures["default_shapes"]
     return "\n".join([json_source(f"{KITTI_REAL}/loso.json", " The fusion's `gaussian_weight` w "
-                                  f"(default {figures['default_weight']:g}; candidates {listed}) "
-                                  "and the completion's `confidence_scale` (default "
-                                  f"{figures['default_scale']:g}; candidates {scales}), chosen "
-                                  "together on the other sequences by SplatLabel's AUGRC(all)."),
-                      "", loso_table(figures["folds"])])
+                                  f"(default {figures['default_weight']:g}; candidates "
+                                  f"{listed('weights')}) and the completion's "
+                                  f"`confidence_scale` (default {figures['default_scale']:g}; "
+                                  f"candidates {listed('scales')}), chosen together on the other "
+                                  "sequences by SplatLabel's AUGRC(all); then at that pair the "
+                                  f"shape checks' `column_share_min` (default {share:g}; "
+                                  f"candidates {listed('column_shares')}), "
+                                  f"`vehicle_min_height_m` (default {height:g}; candidates "
+                                  f"{listed('vehicle_heights')}) and `confidence_scale` (default "
+                                  f"{scale:g}; candidates {listed('shape_scales')}), the same "
+                                  "way."), "", loso_table(figures["folds"])])
 
 
 def kitti_real_targets(results: Path) -> str:
@@ -481,7 +496,7 @@ def short_default_run(results: Path) -> str:
     """The `default` preset's shortened run on one real sequence beside the `small` runs of the
     committed kitti-real benchmark on the same sequence (same 2D input, same step count)."""
     short = json.loads((results / SHORT_DEFAULT_RUN / "report.json").read_text())
-    small = json.loads((results / "kitti-real" / "report.json").read_text())
+    small = json.loads((results / KITTI_REAL_TORCH / "report.json").read_text())
     (scene,) = short["scenes"]
     rows = []
     for label, report, names in (("default", short, ("splatlabel",)),
@@ -493,7 +508,8 @@ def short_default_run(results: Path) -> str:
                 rows.append([f"{label}: {run['name']}", *(
                     f"{head[m]:.2f}" for m in SHORT_DEFAULT_METRICS)])
     return "\n".join([json_source(f"{SHORT_DEFAULT_RUN}/report.json", f" Sequence `{scene}`; "
-                                  "`small` and voting from `results/kitti-real/report.json`."),
+                                  f"`small` and voting from `results/{KITTI_REAL_TORCH}/"
+                                  "report.json`."),
                       "", markdown_table(["run", *SHORT_DEFAULT_METRICS], rows)])
 
 

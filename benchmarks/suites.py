@@ -180,6 +180,8 @@ ABLATIONS: tuple[AblationVariant, ...] = (
     AblationVariant("−view check", ("--no-view-check",), retrains=False),
     # not in the paper: points no camera saw take the nearest informed Gaussians' class
     AblationVariant("−completion", ("--no-completion",), retrains=False),
+    # not in the paper: no vehicle too low to be one rejected, no trunk found in the vegetation
+    AblationVariant("−shape checks", ("--no-shape-checks",), retrains=False),
 )
 
 

@@ -132,6 +132,7 @@ SHORT_FLAGS: tuple[tuple[str, tuple[ShortFlag, ...]], ...] = (
         ShortFlag("--no-view-check", "extract.view_check.enabled", const=False),
         ShortFlag("--no-completion", "extract.completion.enabled", const=False),
         ShortFlag("--no-view-fusion", "extract.fusion.enabled", const=False),
+        ShortFlag("--no-shape-checks", "extract.shapes.enabled", const=False),
         ShortFlag("--occupancy-geometry", "extract.occupancy.geometry",
                   choices=occupancy_geometries),
         ShortFlag("--voxel-size", "voxel_size"),

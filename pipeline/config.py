@@ -93,7 +93,8 @@ def views_enabled(cfg: JobConfig) -> bool:
     extract = cfg.extract
     return ("points" in cfg.outputs.kinds and (extract.view_check.enabled
                                                or extract.completion.enabled
-                                               or extract.fusion.enabled))
+                                               or extract.fusion.enabled
+                                               or extract.shapes.enabled))
 
 
 def transients_enabled(cfg: JobConfig) -> bool:
@@ -130,7 +131,8 @@ def stage_settings(cfg: JobConfig, stage: str) -> dict[str, Any]:
         # the views vote with the voting settings through the training cameras, and fit the
         # completion of the points they never saw
         "views": lambda: {"voting": cfg.extract.view_check.voting, "cams": cfg.train.data.cams,
-                          **completion_settings(cfg), **fusion_settings(cfg)},
+                          **completion_settings(cfg), **fusion_settings(cfg),
+                          **shape_settings(cfg)},
         # the count reads the kept returns (stride) and the sweeps' free space, nothing else
         "transients": lambda: {"stride": cfg.extract.carry.stride,
                                "free_space": cfg.extract.carry.free_space},
@@ -148,6 +150,20 @@ def completion_settings(cfg: JobConfig) -> dict[str, Any]:
     """The completion settings when it is on (nothing otherwise)."""
     completion = cfg.extract.completion
     return {"completion": completion} if completion.enabled else {}
+
+
+def shape_settings(cfg: JobConfig) -> dict[str, Any]:
+    """What the views unit's shape evidence depends on, when the shape checks are on: the
+    column's radii and band, the completion's voxels and ground cells the heights use and the
+    object categories its stored alternative leaves out (the checks' thresholds only enter
+    extraction)."""
+    shapes, done = cfg.extract.shapes, cfg.extract.completion
+    if not shapes.enabled:
+        return {}
+    return {"shape_evidence": {
+        "column": [shapes.column_inner_m, shapes.column_outer_m, shapes.column_band_m],
+        "ground": [done.voxel_size, done.ground_cell, done.ground_percentile],
+        "objects": shapes.object_categories}}
 
 
 def fusion_settings(cfg: JobConfig) -> dict[str, Any]:

@@ -24,9 +24,14 @@ GAUSSIANS_FILE = "gaussians.parquet"  # train: the chunk's Gaussians (splatlabel
 VIEWS_FILE = "view_labels.npz"  # views: per frame (key: its position) the views' class per point
 COMPLETION_LABELS_FILE = "completion_labels.npz"  # views: per frame the geometry's class per
 COMPLETION_PROBABILITY_FILE = "completion_probability.npz"  # point, and its probability
+COMPLETION_ALTERNATIVE_FILE = "completion_alternative.npz"  # views, with shape checks on:
+# per frame each point's most probable geometry class that is no object (int16, -1 = none)
 VIEW_CLASSES_FILE = "view_top_classes.npz"  # views, with fusion on: per frame each point's
 VIEW_PROBS_FILE = "view_top_probs.npz"  # top classes of the views' posterior, and their
 # probabilities ([N, top_k]; splatlabel.extract.view_posteriors)
+SHAPE_HEIGHT_FILE = "shape_height.npz"  # views, with shape checks on: per frame each point's
+SHAPE_COLUMN_FILE = "shape_column.npz"  # height above the ground and its column share
+# (splatlabel.extract.shapes.ShapeEvidence)
 TRANSIENTS_FILE = "transients.npz"  # transients: per frame (key: its position) the sweeps that
 # saw through each kept return (splatlabel.extract.transient_counts)
 EVAL_POINTS_FILE = "points.json"  # evaluate: evaluator JSON (docs/FORMATS.md) of the point labels

@@ -44,6 +44,10 @@ TRANSIENT_COUNTS = FrameArrays(np.int16, "transient counts", "transient-count",
 COMPLETION_LABELS = FrameArrays(np.int16, "completion labels", "completion-label", PER_POINT)
 COMPLETION_PROBABILITY = FrameArrays(np.float16, "completion probabilities",
                                      "completion-probability", PER_POINT)
+COMPLETION_ALTERNATIVE = FrameArrays(np.int16, "completion alternatives",
+                                     "completion-alternative", PER_POINT)
+SHAPE_HEIGHT = FrameArrays(np.float16, "heights above the ground", "shape-height", PER_POINT)
+SHAPE_COLUMN = FrameArrays(np.float16, "column shares", "shape-column", PER_POINT)
 
 
 def view_top_arrays(top_k: int) -> tuple[FrameArrays, FrameArrays]:

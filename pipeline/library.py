@@ -19,19 +19,25 @@ import numpy as np
 from .checkpoints import checkpointed_training, drop_training_checkpoints
 from .config import JobConfig, views_enabled
 from .files import (
+    COMPLETION_ALTERNATIVE_FILE,
     COMPLETION_LABELS_FILE,
     COMPLETION_PROBABILITY_FILE,
     EVAL_OCCUPANCY_FILE,
     EVAL_POINTS_FILE,
     GAUSSIANS_FILE,
+    SHAPE_COLUMN_FILE,
+    SHAPE_HEIGHT_FILE,
     TRANSIENTS_FILE,
     VIEW_CLASSES_FILE,
     VIEW_PROBS_FILE,
     VIEWS_FILE,
 )
 from .frame_arrays import (
+    COMPLETION_ALTERNATIVE,
     COMPLETION_LABELS,
     COMPLETION_PROBABILITY,
+    SHAPE_COLUMN,
+    SHAPE_HEIGHT,
     TRANSIENT_COUNTS,
     view_top_arrays,
     write_frame_arrays,
@@ -61,7 +67,7 @@ from .units import unit_dir, unit_file
 
 if TYPE_CHECKING:
     from splatlabel.data import Sequence
-    from splatlabel.extract.completion import CompletionConfig
+    from splatlabel.extract import ExtractConfig
 
 TABLE_SETS = ("semantickitti19", "merged11", "categories6")  # class sets in the summary table
 GT_LABELS_DIR = "labels"  # the input sequence's ground-truth point labels, <frame>.label
@@ -173,27 +179,53 @@ def views_stage(ctx: StageContext, inputs: StageInputs) -> StageMeta:
     total = sum(v.size for v in labels.values())
     meta = {"frames": len(frames), "seen_fraction": seen / total if total else 0.0}
     if config.completion.enabled:
-        meta["completed"] = write_completion(ctx, seq, labels, config.completion)
+        meta["completed"] = write_completion(ctx, seq, labels, config)
+    if config.shapes.enabled:
+        write_shape_evidence(ctx, seq, sorted(labels), config)
+        meta["shapes"] = True
     return meta
 
 
+def write_shape_evidence(ctx: StageContext, seq: Sequence, frames: list[int],
+                         config: ExtractConfig) -> None:
+    """Store each point's height above the ground and column share from the chunk's
+    accumulated returns (splatlabel.extract.shapes.chunk_evidence), for the shape checks."""
+    from splatlabel.extract.completion import world_returns
+    from splatlabel.extract.shapes import chunk_evidence
+
+    evidence = chunk_evidence([world_returns(seq, i) for i in frames], config.completion,
+                              config.shapes)
+    write_frame_arrays(unit_output(ctx, "views", SHAPE_HEIGHT_FILE),
+                       {i: e.height for i, e in zip(frames, evidence, strict=True)}, SHAPE_HEIGHT)
+    write_frame_arrays(unit_output(ctx, "views", SHAPE_COLUMN_FILE),
+                       {i: e.column_share for i, e in zip(frames, evidence, strict=True)},
+                       SHAPE_COLUMN)
+
+
 def write_completion(ctx: StageContext, seq: Sequence, labels: Mapping[int, np.ndarray],
-                     config: CompletionConfig) -> bool:
+                     config: ExtractConfig) -> bool:
     """Fit the chunk's geometric completion on the view labels and store its class and
-    probability per point (splatlabel.extract.completion); False when too few points were
-    seen to fit it (then nothing is stored and extraction keeps its fallback)."""
+    probability per point (splatlabel.extract.completion), with the shape checks on also its
+    most probable class that is no object; False when too few points were seen to fit it
+    (then nothing is stored and extraction keeps its fallback)."""
     from splatlabel.extract.completion import complete_chunk, world_returns
+    from splatlabel.extract.shapes import object_classes
 
     frames = sorted(labels)
+    objects = object_classes(config.shapes.object_categories) if config.shapes.enabled else None
     done = complete_chunk([world_returns(seq, i) for i in frames], [labels[i] for i in frames],
-                          train_preset(ctx).model.num_classes, config)
+                          train_preset(ctx).model.num_classes, config.completion, objects)
     if done is None:
         return False
+    by_frame = dict(zip(frames, done, strict=True))
     write_frame_arrays(unit_output(ctx, "views", COMPLETION_LABELS_FILE),
-                       {i: c.labels for i, c in zip(frames, done, strict=True)}, COMPLETION_LABELS)
+                       {i: c.labels for i, c in by_frame.items()}, COMPLETION_LABELS)
     write_frame_arrays(unit_output(ctx, "views", COMPLETION_PROBABILITY_FILE),
-                       {i: c.probability for i, c in zip(frames, done, strict=True)},
-                       COMPLETION_PROBABILITY)
+                       {i: c.probability for i, c in by_frame.items()}, COMPLETION_PROBABILITY)
+    if objects is not None:
+        write_frame_arrays(unit_output(ctx, "views", COMPLETION_ALTERNATIVE_FILE),
+                           {i: c.alternative for i, c in by_frame.items()},
+                           COMPLETION_ALTERNATIVE)
     return True
 
 

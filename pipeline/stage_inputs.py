@@ -16,19 +16,25 @@ from splatlabel.errors import DataError
 
 from .config import JobConfig, training_copy
 from .files import (
+    COMPLETION_ALTERNATIVE_FILE,
     COMPLETION_LABELS_FILE,
     COMPLETION_PROBABILITY_FILE,
     EVAL_POINTS_FILE,
     GAUSSIANS_FILE,
     SEMANTICS_FILE,
+    SHAPE_COLUMN_FILE,
+    SHAPE_HEIGHT_FILE,
     TRANSIENTS_FILE,
     VIEW_CLASSES_FILE,
     VIEW_PROBS_FILE,
     VIEWS_FILE,
 )
 from .frame_arrays import (
+    COMPLETION_ALTERNATIVE,
     COMPLETION_LABELS,
     COMPLETION_PROBABILITY,
+    SHAPE_COLUMN,
+    SHAPE_HEIGHT,
     TRANSIENT_COUNTS,
     FrameArrays,
     read_frame_arrays,
@@ -140,9 +146,23 @@ def with_view_labels(ctx: StageContext, jobs: list[FrameJob],
     jobs = read_view_labels(ctx.fetch(rel), ctx.store.full(rel), jobs)
     if extract_config(ctx).fusion.enabled:
         jobs = with_view_posteriors(ctx, manifest, jobs)
+    if manifest.meta.get("shapes"):
+        jobs = with_shape_evidence(ctx, manifest, jobs)
     if not manifest.meta.get("completed"):
         return jobs
     return with_completion(ctx, manifest, jobs)
+
+
+def with_shape_evidence(ctx: StageContext, manifest: Manifest,
+                        jobs: list[FrameJob]) -> list[FrameJob]:
+    """The jobs with the shape evidence their views unit stored (shape checks on)."""
+    from splatlabel.extract.shapes import ShapeEvidence
+
+    height, column = unit_frame_arrays(ctx, manifest, jobs, ((SHAPE_HEIGHT_FILE, SHAPE_HEIGHT),
+                                                             (SHAPE_COLUMN_FILE, SHAPE_COLUMN)))
+    return [dataclasses.replace(job, shape_evidence=ShapeEvidence(
+        height[job.index].astype(np.float32), column[job.index].astype(np.float32)))
+        for job in jobs]
 
 
 def with_view_posteriors(ctx: StageContext, manifest: Manifest,
@@ -182,8 +202,13 @@ def with_completion(ctx: StageContext, manifest: Manifest,
     labels, probability = unit_frame_arrays(
         ctx, manifest, jobs, ((COMPLETION_LABELS_FILE, COMPLETION_LABELS),
                               (COMPLETION_PROBABILITY_FILE, COMPLETION_PROBABILITY)))
+    alternative = None  # stored with the shape checks on
+    if any(rel.endswith(COMPLETION_ALTERNATIVE_FILE) for rel in manifest.files):
+        (alternative,) = unit_frame_arrays(ctx, manifest, jobs, ((COMPLETION_ALTERNATIVE_FILE,
+                                                                  COMPLETION_ALTERNATIVE),))
     return [dataclasses.replace(job, completion=Completion(
-        labels[job.index], probability[job.index].astype(np.float32))) for job in jobs]
+        labels[job.index], probability[job.index].astype(np.float32),
+        None if alternative is None else alternative[job.index])) for job in jobs]
 
 
 def labelled_positions(inputs: StageInputs) -> list[int]:

@@ -22,9 +22,14 @@ from splatlabel.data.calib import CameraModel
 from splatlabel.data.grid import SSC_GRID
 from splatlabel.eval.__main__ import main as eval_main
 from splatlabel.eval.predictions import read_point_predictions, read_voxel_prediction
+from splatlabel.extract.config import DEFAULT as DEFAULT_EXTRACT
+from splatlabel.extract.shapes import class_indices, object_classes
 from splatlabel.semantics.litert import file_sha256
 
 K = 3  # classes of the toy scenes
+SHAPES = DEFAULT_EXTRACT.shapes
+VEHICLES, OBJECTS = class_indices(SHAPES.vehicle_classes), object_classes(SHAPES.object_categories)
+VEGETATION, TRUNK = class_indices((SHAPES.column_class, SHAPES.column_target))
 
 
 def _camera(width: int = 40, height: int = 20) -> CameraModel:
@@ -180,8 +185,18 @@ def test_views_completion_keeps_the_vote_where_a_view_saw_and_completes_the_rest
         vote = read_point_predictions(tmp_path / "voting", frame, n)
         hybrid = read_point_predictions(tmp_path / "views+completion", frame, n)
         seen = vote.index >= 0
-        np.testing.assert_array_equal(hybrid.raw[seen], vote.raw[seen])
-        np.testing.assert_allclose(hybrid.confidence[seen], vote.confidence[seen], rtol=1e-6)
+        # the shape checks relabel only vegetation (to trunk) and vehicles (to no object), at a
+        # lowered confidence; everything else a view saw keeps the vote
+        checked = seen & (hybrid.index != vote.index)
+        vehicle = np.isin(vote.index, VEHICLES)
+        assert (vehicle | (vote.index == VEGETATION))[checked].all()
+        assert not np.isin(hybrid.index[checked & vehicle], OBJECTS).any()
+        assert (hybrid.index[checked & ~vehicle] == TRUNK).all()
+        np.testing.assert_allclose(hybrid.confidence[checked], vote.confidence[checked]
+                                   * DEFAULT_EXTRACT.shapes.confidence_scale, rtol=1e-6)
+        kept = seen & ~checked
+        np.testing.assert_array_equal(hybrid.raw[kept], vote.raw[kept])
+        np.testing.assert_allclose(hybrid.confidence[kept], vote.confidence[kept], rtol=1e-6)
         assert (hybrid.index >= 0).all()  # the completion labels every point no view saw
         seen_somewhere |= bool(seen.any())
         completed_somewhere |= bool((~seen).any())

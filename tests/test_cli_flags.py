@@ -36,6 +36,7 @@ SHORT_VALUES = {
     "--no-view-check": (None, {"extract.view_check.enabled": False}),
     "--no-completion": (None, {"extract.completion.enabled": False}),
     "--no-view-fusion": (None, {"extract.fusion.enabled": False}),
+    "--no-shape-checks": (None, {"extract.shapes.enabled": False}),
     "--occupancy-geometry": ("gaussians", {"extract.occupancy.geometry": "gaussians"}),
     "--voxel-size": ("0.4", {"voxel_size": 0.4}),
     "--no-evaluate": (None, {"evaluate": False}),

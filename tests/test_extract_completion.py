@@ -65,6 +65,18 @@ def test_geometry_labels_the_unseen_half_of_a_street():
     (again,) = complete_chunk([returns], [seen], 19, CompletionConfig())
     np.testing.assert_array_equal(again.labels, done.labels)  # seeded: the same labels
     np.testing.assert_array_equal(again.probability, done.probability)
+    assert done.alternative is None
+
+
+def test_the_completion_names_its_best_class_outside_the_left_out_ones():
+    returns = street()
+    truth = classes_of(returns)
+    seen = np.where(returns[:, 1] < 0, truth, -1)
+    (done,) = complete_chunk([returns], [seen], 19, CompletionConfig(), np.array([WALL]))
+    wall = truth == WALL
+    assert np.mean(done.labels[wall] == WALL) > 0.95
+    assert not np.isin(done.alternative, [WALL]).any()  # the wall's runner-up instead
+    assert np.mean(done.alternative[~wall] == GROUND) > 0.95  # the road is its own best
 
 
 def test_too_few_seen_points_give_no_completion():

@@ -126,7 +126,7 @@ def test_views_hash_follows_the_voting_settings_and_the_training_cameras():
     assert stage_config_hash(wide, "train") == before["train"]
 
 
-def test_views_stage_runs_for_the_view_check_the_fusion_or_the_completion_of_point_labels():
+def test_views_stage_runs_for_the_view_check_the_fusion_the_completion_or_the_shapes():
     from pipeline.config import views_enabled
 
     assert views_enabled(job())
@@ -134,9 +134,13 @@ def test_views_stage_runs_for_the_view_check_the_fusion_or_the_completion_of_poi
     assert views_enabled(job({"extract.completion.enabled": False}))
     assert views_enabled(job({"extract.view_check.enabled": False,
                               "extract.completion.enabled": False}))  # the fusion reads it
+    assert views_enabled(job({"extract.view_check.enabled": False,
+                              "extract.completion.enabled": False,
+                              "extract.fusion.enabled": False}))  # the shape evidence
     assert not views_enabled(job({"extract.view_check.enabled": False,
                                   "extract.completion.enabled": False,
-                                  "extract.fusion.enabled": False}))
+                                  "extract.fusion.enabled": False,
+                                  "extract.shapes.enabled": False}))
     assert not views_enabled(job({"outputs.kinds": ("occupancy",)}))
 
 
@@ -150,6 +154,18 @@ def test_fusion_stores_its_top_classes_in_the_views_unit_and_weighs_them_in_extr
     assert stage_config_hash(weighted, "views") == base["views"]  # the weight: extraction only
     assert stage_config_hash(weighted, "extract") != base["extract"]
     assert stage_config_hash(weighted, "train") == base["train"]
+
+
+def test_shape_evidence_enters_the_views_hash_and_the_thresholds_only_extraction():
+    base = {stage: stage_config_hash(job(), stage) for stage in ("train", "views", "extract")}
+    off = job({"extract.shapes.enabled": False})
+    assert extracted(job()).shapes.enabled and not extracted(off).shapes.enabled
+    assert stage_config_hash(off, "views") != base["views"]  # no evidence stored
+    assert stage_config_hash(job({"extract.shapes.column_outer_m": 2.0}), "views") != base["views"]
+    lower = job({"extract.shapes.vehicle_min_height_m": 0.9})
+    assert stage_config_hash(lower, "views") == base["views"]
+    assert stage_config_hash(lower, "extract") != base["extract"]
+    assert stage_config_hash(lower, "train") == base["train"]
 
 
 def test_completion_switch_reaches_extraction_and_the_views_hash():

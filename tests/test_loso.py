@@ -1,5 +1,5 @@
-"""Leave-one-sequence-out refits of the fusion weight and the completion's scale
-(benchmarks/loso.py) on hand-made runs."""
+"""Leave-one-sequence-out refits of the fusion weight, the completion's scale and the shape
+checks' thresholds (benchmarks/loso.py) on hand-made runs."""
 
 from __future__ import annotations
 
@@ -15,33 +15,52 @@ import loso  # noqa: E402
 
 from splatlabel.classes import NUM_CLASSES  # noqa: E402
 
-CAR, ROAD = 0, 8  # class indices
+CAR, ROAD, VEGETATION, TRUNK = 0, 8, 14, 15  # class indices
 
 
-def run_with_one_seen_point() -> loso.ScoredRun:
+def frame_with_one_seen_point(column_share: float = 0.0) -> loso.FrameInputs:
     """Three points: one a view saw (the Gaussians say car, the views road), one the completion
-    labelled, one labelled by neither."""
-    gaussians = np.full((1, NUM_CLASSES), 0.4 / (NUM_CLASSES - 1), np.float32)
-    gaussians[0, CAR] = 0.6
-    return loso.ScoredRun(
-        gt=np.array([ROAD, ROAD, CAR]), pred=np.array([ROAD, ROAD, CAR]),
-        confidence=np.array([0.9, 0.25, 0.05], np.float32),
-        camera=np.array([True, False, False]), completed=np.array([False, True, False]),
-        completion_probability=np.array([0.0, 0.5, 0.0], np.float32),
-        seen=np.array([True, False, False]), gaussian_probs=gaussians,
-        view_classes=np.array([[ROAD, CAR, 1]]),
-        view_probs=np.array([[0.95, 0.03, 0.01]], np.float32))
+    labelled (vegetation), one labelled by neither; all kept, no vehicle cluster."""
+    gaussians = np.full((3, NUM_CLASSES), 0.4 / (NUM_CLASSES - 1), np.float32)
+    gaussians[:, CAR] = 0.6
+    classes = np.array([[ROAD, CAR, 1], [-1, -1, -1], [-1, -1, -1]])
+    probs = np.array([[0.95, 0.03, 0.01], [0, 0, 0], [0, 0, 0]], np.float32)
+    return loso.FrameInputs(
+        points=np.array([[0, 0, 0], [10, 0, 0], [20, 0, 0]], np.float32),
+        keep=np.ones(3, bool), gaussian=gaussians,
+        posterior=loso.ViewPosterior(classes, probs),
+        completion=loso.Completion(np.array([-1, VEGETATION, -1], np.int16),
+                                   np.array([0.0, 0.5, 0.0], np.float32)),
+        evidence=loso.ShapeEvidence(np.full(3, 2.0, np.float32),
+                                    np.array([0.0, column_share, 0.0], np.float32)),
+        written=(np.array([ROAD, VEGETATION, CAR]), np.array([0.9, 0.25, 0.05], np.float32)))
+
+
+def scored(frame: loso.FrameInputs) -> loso.ScoredRun:
+    nothing = np.zeros(3, bool)
+    return loso.ScoredRun(gt=np.array([ROAD, VEGETATION, CAR]), pred=frame.written[0],
+                          confidence=frame.written[1], camera=np.array([True, False, False]),
+                          completed=nothing, completion_probability=nothing.astype(np.float32),
+                          frames=[frame])
 
 
 def test_labels_refit_the_seen_points_by_weight_and_the_completed_ones_by_scale():
-    run = run_with_one_seen_point()
+    run = scored(frame_with_one_seen_point())
     pred, confidence = run.labels(1.0, 0.5)  # the Gaussians alone
-    assert pred.tolist() == [CAR, ROAD, CAR]
+    assert pred.tolist() == [CAR, VEGETATION, CAR]
     assert confidence[0] == pytest.approx(0.6, abs=1e-5)
     pred, confidence = run.labels(0.3, 0.8)
-    assert pred.tolist() == [ROAD, ROAD, CAR]  # the surer views win
+    assert pred.tolist() == [ROAD, VEGETATION, CAR]  # the surer views win
     assert confidence[1] == pytest.approx(0.8 * 0.5)
     assert confidence[2] == pytest.approx(0.05)  # neither constant touches it
+
+
+def test_labels_refit_the_shape_checks_thresholds():
+    run = scored(frame_with_one_seen_point(column_share=0.5))
+    pred, confidence = run.labels(0.3, 0.8, (0.45, 1.1, 0.3))
+    assert pred[1] == TRUNK and confidence[1] == pytest.approx(0.8 * 0.5 * 0.3)
+    pred, confidence = run.labels(0.3, 0.8, (0.55, 1.1, 0.3))
+    assert pred[1] == VEGETATION and confidence[1] == pytest.approx(0.8 * 0.5)
 
 
 def test_each_fold_chooses_on_the_other_sequences_only():

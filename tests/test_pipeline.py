@@ -188,7 +188,7 @@ NO_TRANSIENTS = ("transients", "views", ("train/000", "views/000"),
 
 @pytest.mark.parametrize("extract, expected", [
     ({"extract.view_check.enabled": False, "extract.completion.enabled": False,
-      "extract.fusion.enabled": False}, NO_VIEWS),
+      "extract.fusion.enabled": False, "extract.shapes.enabled": False}, NO_VIEWS),
     ({"outputs.kinds": ("occupancy",)}, NO_VIEWS),
     ({"extract.occupancy.geometry": "gaussians"}, NO_TRANSIENTS),
     ({"outputs.kinds": ("points",)}, NO_TRANSIENTS)])

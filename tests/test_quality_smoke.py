@@ -129,7 +129,8 @@ def test_every_ablation_variant_reaches_the_job_config(tmp_path):
         cfg = label_sequence.job_config(args, str(tmp_path))
         switched_off = {"--no-geometry-filter": cfg.extract.geometry_filter,
                         "--no-view-check": cfg.extract.view_check.enabled,
-                        "--no-completion": cfg.extract.completion.enabled}
+                        "--no-completion": cfg.extract.completion.enabled,
+                        "--no-shape-checks": cfg.extract.shapes.enabled}
         ablations = {name for name, on in vars(cfg.train.ablation).items() if on}
         if variant.flags[0] == "--ablation":
             assert ablations == {variant.flags[1]}, variant.name
@@ -141,7 +142,7 @@ def test_every_ablation_variant_reaches_the_job_config(tmp_path):
 def test_ablations_are_chosen_by_key():
     assert quality.chosen_ablations(None) == ()
     assert quality.chosen_ablations(("all",)) == quality.ABLATIONS
-    assert quality.ablation_key(quality.ABLATIONS[-1]) == "no-completion"
+    assert quality.ablation_key(quality.ABLATIONS[-1]) == "no-shape-checks"
     picked = quality.chosen_ablations(("no-geometry-filter", "hard-labels"))
     assert [v.name for v in picked] == ["hard labels", "−geometry filter"]
     with pytest.raises(ConfigError, match="no-virtual-depth"):

@@ -9,10 +9,12 @@ Per chunk of the sequence (the job's chunking, :class:`splatlabel.data.chunks.Ch
 2. **Completion**: the points no view saw take the class of the geometric completion fitted on
    the chunk's view labels (:mod:`splatlabel.extract.completion`, the pipeline's settings), with
    confidence ``confidence_scale`` × the classifier's probability, as SplatLabel ranks them.
+3. **Shape checks**: vehicles too low to be one and trunks inside the vegetation, from the
+   chunk's accumulated returns (:mod:`splatlabel.extract.shapes`, the pipeline's settings).
 
 Each frame is labelled by the chunk in which it lies most central (as SplatLabel's stitching
 picks a frame's chunk). This is the cheap mode for users without a GPU, and the reference that
-shows what SplatLabel's Gaussians add: both labellers share steps 1 and 2.
+shows what SplatLabel's Gaussians add: both labellers share steps 1 to 3.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ from splatlabel.baselines.voting import VotingConfig
 from splatlabel.data.chunks import Chunk, ChunkConfig, central_chunk_for_frame, chunks_for
 from splatlabel.extract.completion import CompletionConfig, complete_chunk, world_returns
 from splatlabel.extract.config import DEFAULT as DEFAULT_EXTRACT
-from splatlabel.extract.views import view_votes
+from splatlabel.extract.shapes import ShapeConfig, check_shapes, chunk_evidence, object_classes
+from splatlabel.extract.views import view_posteriors
 
 
 @dataclass(frozen=True)
@@ -38,24 +41,35 @@ class ViewsCompletionConfig:
     chunks: ChunkConfig = field(default_factory=ChunkConfig)  # how the sequence is cut
     voting: VotingConfig = DEFAULT_EXTRACT.view_check.voting  # how the views vote per voxel
     completion: CompletionConfig = DEFAULT_EXTRACT.completion  # geometry labels of unseen points
+    shapes: ShapeConfig = DEFAULT_EXTRACT.shapes  # classes the chunk's geometry settles
+    top_k: int = DEFAULT_EXTRACT.fusion.top_k  # the views' classes a rejected vehicle picks from
 
 
 def label_chunk(seq, source, frames: list[int], targets: list[int],
                 cfg: ViewsCompletionConfig, cams: tuple[int, ...] | None = None
                 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """Frame position -> (class index int64 [N], confidence float32 [N]) of the `targets` among a
-    chunk's `frames`: the views' vote where a view saw the point, the completion elsewhere."""
-    votes = view_votes(seq, source, frames, frames, cfg.voting, cams)
+    chunk's `frames`: the views' vote where a view saw the point, the completion elsewhere,
+    then the shape checks."""
+    posteriors = view_posteriors(seq, source, frames, frames, cfg.voting, cams, cfg.top_k)
+    returns = [world_returns(seq, i) for i in frames]
     done = None
     if cfg.completion.enabled:
-        done = complete_chunk([world_returns(seq, i) for i in frames],
-                              [votes[i][0] for i in frames], source.num_classes, cfg.completion)
+        objects = object_classes(cfg.shapes.object_categories) if cfg.shapes.enabled else None
+        done = complete_chunk(returns, [posteriors[i].labels for i in frames],
+                              source.num_classes, cfg.completion, objects)
     completion = dict(zip(frames, done, strict=True)) if done is not None else {}
+    evidence = (dict(zip(frames, chunk_evidence(returns, cfg.completion, cfg.shapes),
+                         strict=True)) if cfg.shapes.enabled else {})
     labelled = {}
     for i in targets:
-        index, confidence = votes[i][0].copy(), votes[i][1].copy()
+        index, confidence = posteriors[i].labels.copy(), posteriors[i].confidence.copy()
         if i in completion:
-            completion[i].apply(index, confidence, votes[i][0], cfg.completion.confidence_scale)
+            completion[i].apply(index, confidence, posteriors[i].labels,
+                                cfg.completion.confidence_scale)
+        if i in evidence:
+            check_shapes(index, confidence, np.asarray(seq.scan(i)), evidence[i], cfg.shapes,
+                         posteriors[i], completion.get(i))
         labelled[i] = (index, confidence)
     return labelled
 

@@ -149,6 +149,8 @@ class Completion:
 
     labels: np.ndarray  # int16 [N] class index, -1 = none
     probability: np.ndarray  # float32 [N] the classifier's probability of that class
+    alternative: np.ndarray | None = None  # int16 [N] its most probable class outside the
+    # classes complete_chunk was told to leave out (-1 = none); None = not asked for
 
     def apply(self, index: np.ndarray, confidence: np.ndarray, view_labels: np.ndarray,
               scale: float, keep: np.ndarray | None = None) -> np.ndarray:
@@ -262,12 +264,14 @@ def world_returns(seq, i: int) -> np.ndarray:
 
 
 def complete_chunk(frames: list[np.ndarray], view_labels: list[np.ndarray], num_classes: int,
-                   cfg: CompletionConfig) -> list[Completion] | None:
+                   cfg: CompletionConfig, leave_out: np.ndarray | None = None
+                   ) -> list[Completion] | None:
     """Per frame, the geometry's class of every return (the caller uses it where the views saw
     nothing), or None when too few voxels were seen to fit the classifier.
 
     frames: per frame, [N_i, 4] world returns with intensity; view_labels: per frame, int [N_i]
-    the views' class of each return, -1 where no view saw it.
+    the views' class of each return, -1 where no view saw it; leave_out: int [L] class indices; when
+    given, each Completion also names the most probable class outside them (`alternative`).
     """
     voxels = voxelise(frames, cfg.voxel_size)
     targets = voxel_labels(voxels.of_return, np.concatenate(view_labels).astype(np.int64),
@@ -278,6 +282,11 @@ def complete_chunk(frames: list[np.ndarray], view_labels: list[np.ndarray], num_
         return None
     probs = classifier.predict(features)
     label, prob = probs.argmax(axis=1).astype(np.int16), probs.max(axis=1)
+    alternative = None
+    if leave_out is not None:
+        others = np.setdiff1d(np.arange(num_classes), leave_out)
+        alternative = others[probs[:, others].argmax(axis=1)].astype(np.int16)
     bounds = np.cumsum([0] + [len(f) for f in frames])
     per_return = [voxels.of_return[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-    return [Completion(label[v], prob[v]) for v in per_return]
+    return [Completion(label[v], prob[v], None if alternative is None else alternative[v])
+            for v in per_return]

@@ -8,10 +8,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 from splatlabel.baselines.voting import VotingConfig
+from splatlabel.classes import CATEGORIES6, SEMANTICKITTI19
 from splatlabel.data.grid import SSC_GRID, VoxelGrid
 from splatlabel.errors import ConfigError
 from splatlabel.extract.completion import CompletionConfig
 from splatlabel.extract.fusion import ViewFusionConfig
+from splatlabel.extract.shapes import ShapeConfig
 from splatlabel.geometry.free_space import FreeSpaceConfig
 from splatlabel.utils.configtree import config_path, require
 
@@ -228,6 +230,9 @@ class ExtractConfig:
     (`splatlabel.extract.fusion`)."""
     completion: CompletionConfig = field(default_factory=CompletionConfig)
     """Geometry labels of the points no camera view saw (`splatlabel.extract.completion`)."""
+    shapes: ShapeConfig = field(default_factory=ShapeConfig)
+    """Classes the chunk's geometry settles, vehicles too low and trunks
+    (`splatlabel.extract.shapes`)."""
     write_parquet: bool = True
     """Also write Parquet tables beside the SemanticKITTI files."""
 
@@ -244,6 +249,7 @@ class ExtractConfig:
             getattr(self, name).validate(config_path(where, name))
         validate_completion(self.completion, config_path(where, "completion"))
         validate_fusion(self.fusion, config_path(where, "fusion"))
+        validate_shapes(self.shapes, config_path(where, "shapes"))
 
 
 def validate_completion(done: CompletionConfig, where: str) -> None:
@@ -267,6 +273,29 @@ def validate_fusion(fusion: ViewFusionConfig, where: str) -> None:
     require(fusion.top_k >= 1, where, "top_k", "must be >= 1", fusion.top_k)
     require(0.0 < fusion.min_probability < 1.0, where, "min_probability", "must lie in (0, 1)",
             fusion.min_probability)
+
+
+def validate_shapes(shapes: ShapeConfig, where: str) -> None:
+    """Raise ConfigError on unknown classes or categories, or radii and shares out of range."""
+    for name in ("vehicle_classes", "column_class", "column_target"):
+        value = getattr(shapes, name)
+        named = (value,) if isinstance(value, str) else value
+        require(set(named) <= set(SEMANTICKITTI19), where, name,
+                "must name SemanticKITTI classes", value)
+    require(set(shapes.object_categories) <= set(CATEGORIES6), where, "object_categories",
+            f"must be among {CATEGORIES6}", shapes.object_categories)
+    require(set(shapes.object_categories) < set(CATEGORIES6), where, "object_categories",
+            "must leave a category a rejected vehicle can become", shapes.object_categories)
+    for name in ("vehicle_link_m", "column_inner_m", "column_band_m"):
+        require(getattr(shapes, name) > 0, where, name, "must be > 0 m", getattr(shapes, name))
+    require(shapes.column_outer_m > shapes.column_inner_m, where, "column_outer_m",
+            "must exceed column_inner_m", shapes.column_outer_m)
+    require(0 <= shapes.vehicle_top_percentile <= 100, where, "vehicle_top_percentile",
+            "must lie in [0, 100]", shapes.vehicle_top_percentile)
+    require(0 < shapes.column_share_min <= 1, where, "column_share_min", "must lie in (0, 1]",
+            shapes.column_share_min)
+    require(0 < shapes.confidence_scale <= 1, where, "confidence_scale", "must lie in (0, 1]",
+            shapes.confidence_scale)
 
 
 def with_voxel_size(config: ExtractConfig, voxel_size: float) -> ExtractConfig:

@@ -17,6 +17,7 @@ from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.knn import StaticTreeCache
 from splatlabel.extract.occupancy import occupancy_grid
 from splatlabel.extract.points import label_scan
+from splatlabel.extract.shapes import ShapeEvidence
 from splatlabel.extract.stitch import StateProvider
 from splatlabel.extract.views import ViewPosterior
 from splatlabel.extract.writers import write_points, write_voxels
@@ -36,6 +37,8 @@ class FrameJob:
     completion: Completion | None = None  # geometry labels of the points (used where unseen)
     view_posterior: ViewPosterior | None = None  # the views' top classes per point, fused
     # with the Gaussians' vote where a view saw it (None = no fusion)
+    shape_evidence: ShapeEvidence | None = None  # the chunk geometry at each point, for the
+    # shape checks (None = no checks)
 
 
 @dataclass(frozen=True)
@@ -87,7 +90,8 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
         num, mean_conf, low = 0, float("nan"), float("nan")
         if points:
             labels = label_scan(state, job.points, job.pose, config, support, cache,
-                                job.view_labels, job.completion, job.view_posterior)
+                                job.view_labels, job.completion, job.view_posterior,
+                                job.shape_evidence)
             raw, confidence = labels.raw, labels.confidence
             write_points(out_dir, job.frame_id, raw, confidence, labels.probs,
                          config.write_parquet, labels.gaussian_probs)

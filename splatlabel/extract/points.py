@@ -62,10 +62,12 @@ from splatlabel.extract.knn import (
     near_moving,
     split_indexes,
 )
+from splatlabel.extract.shapes import ShapeEvidence, check_shapes
 from splatlabel.extract.views import ViewPosterior
 from splatlabel.model.state import GaussianFrameState
 
 WHOLE_VOTE = 1.0  # the largest share of a point's vote any group of voters can hold
+ARGMAX_FLOOR = 0.5  # a probability this high is a row's argmax whatever the others hold
 
 
 def normalised_certainty(probs: np.ndarray) -> np.ndarray:
@@ -299,20 +301,21 @@ class PointLabels:
 def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.ndarray,
                  config: ExtractConfig = DEFAULT, support: LidarSupport | None = None,
                  cache: StaticTreeCache | None = None, view_labels: np.ndarray | None = None,
-                 completion: Completion | None = None, view_posterior: ViewPosterior | None = None
+                 completion: Completion | None = None, view_posterior: ViewPosterior | None = None,
+                 shape_evidence: ShapeEvidence | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(raw ids uint32 [N], confidence float32 [N], probs float32 [N, K] or None unless
     `config.points.keep_probs`) of a LiDAR scan: :func:`label_scan`'s first three parts."""
     labels = label_scan(state, points_lidar, pose, config, support, cache, view_labels,
-                        completion, view_posterior)
+                        completion, view_posterior, shape_evidence)
     return labels.raw, labels.confidence, labels.probs
 
 
 def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.ndarray,
                config: ExtractConfig = DEFAULT, support: LidarSupport | None = None,
                cache: StaticTreeCache | None = None, view_labels: np.ndarray | None = None,
-               completion: Completion | None = None, view_posterior: ViewPosterior | None = None
-               ) -> PointLabels:
+               completion: Completion | None = None, view_posterior: ViewPosterior | None = None,
+               shape_evidence: ShapeEvidence | None = None) -> PointLabels:
     """Label a LiDAR scan from the Gaussians at its time.
 
     state: the chunk's Gaussians at the scan's normalised time; points_lidar: [N, >=3] LiDAR
@@ -325,7 +328,9 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
     where view_labels says no view saw the point, when `config.completion.enabled`, except
     where more than `completion.moving_share_max` of the vote comes from moving Gaussians;
     view_posterior: the views' top classes of each point, fused with the Gaussians' vote where
-    a view saw it when `config.fusion.enabled` (`splatlabel.extract.fusion`).
+    a view saw it when `config.fusion.enabled` (`splatlabel.extract.fusion`);
+    shape_evidence: the chunk geometry at each point, for the shape checks when
+    `config.shapes.enabled` (`splatlabel.extract.shapes`; None = no checks).
     """
     check_scan(points_lidar, pose)
     if view_labels is None and view_posterior is not None:
@@ -362,8 +367,31 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
             probs = probs.copy() if probs is gaussian else probs
             probs[taken] = one_hot_rows(index[taken], completion.probability[taken],
                                         probs.shape[1])
+    if shape_evidence is not None and config.shapes.enabled:
+        checked = shape_checked(index, confidence, probs if keep else None, points_world,
+                                shape_evidence, config, view_posterior,
+                                completion if completes else None)
+        probs = probs if checked is None else checked
     raw = index_to_raw(index).astype(np.uint32)
     return PointLabels(raw, confidence, probs if keep else None, gaussian if keep else None)
+
+
+def shape_checked(index: np.ndarray, confidence: np.ndarray, probs: np.ndarray | None,
+                  points_world: np.ndarray, evidence: ShapeEvidence, config: ExtractConfig,
+                  view_posterior: ViewPosterior | None, completion: Completion | None
+                  ) -> np.ndarray | None:
+    """The shape checks on one scan's labels index int [N] and confidence float32 [N] (in
+    place); probs float32 [N, K] or None: the distribution to keep, returned with the
+    relabelled rows on their new class (a copy; None stays None)."""
+    changed = check_shapes(index, confidence, points_world, evidence, config.shapes,
+                           view_posterior, completion)
+    if probs is None:
+        return None
+    probs = probs.copy()
+    # the row's old maximum, at least ARGMAX_FLOOR, on the new class keeps argmax = label
+    peak = np.maximum(probs[changed].max(axis=1), ARGMAX_FLOOR)
+    probs[changed] = one_hot_rows(index[changed], peak, probs.shape[1])
+    return probs
 
 
 def one_hot_rows(index: np.ndarray, probability: np.ndarray, num_classes: int) -> np.ndarray:

@@ -140,9 +140,7 @@ class FrameInputs:
         index, confidence = self.written[0].copy(), self.written[1].copy()
         seen = self.posterior.classes[:, 0] >= 0
         index[seen], confidence[seen] = self.fused_labels(weight)
-        done = ~seen & (self.completion.labels >= 0)
-        index[done] = self.completion.labels[done]
-        confidence[done] = scale * np.minimum(self.completion.probability[done], BELOW_ONE)
+        self.completion.apply(index, confidence, self.posterior.labels, scale)
         return index, confidence
 
     def labels(self, weight: float, scale: float,

@@ -66,7 +66,6 @@ from .store import sequence_layout
 from .units import unit_dir, unit_file
 
 if TYPE_CHECKING:
-    from splatlabel.data import Sequence
     from splatlabel.extract import ExtractConfig
 
 TABLE_SETS = ("semantickitti19", "merged11", "categories6")  # class sets in the summary table
@@ -178,23 +177,27 @@ def views_stage(ctx: StageContext, inputs: StageInputs) -> StageMeta:
     seen = sum(int(np.count_nonzero(v >= 0)) for v in labels.values())
     total = sum(v.size for v in labels.values())
     meta = {"frames": len(frames), "seen_fraction": seen / total if total else 0.0}
+    if config.completion.enabled or config.shapes.enabled:  # both read the chunk's returns
+        from splatlabel.extract.completion import world_returns
+
+        returns = {i: world_returns(seq, i) for i in sorted(labels)}
     if config.completion.enabled:
-        meta["completed"] = write_completion(ctx, seq, labels, config)
+        meta["completed"] = write_completion(ctx, returns, labels, config)
     if config.shapes.enabled:
-        write_shape_evidence(ctx, seq, sorted(labels), config)
+        write_shape_evidence(ctx, returns, config)
         meta["shapes"] = True
     return meta
 
 
-def write_shape_evidence(ctx: StageContext, seq: Sequence, frames: list[int],
+def write_shape_evidence(ctx: StageContext, returns: Mapping[int, np.ndarray],
                          config: ExtractConfig) -> None:
     """Store each point's height above the ground and column share from the chunk's
-    accumulated returns (splatlabel.extract.shapes.chunk_evidence), for the shape checks."""
-    from splatlabel.extract.completion import world_returns
+    accumulated returns (frame -> [N, 4] world returns; splatlabel.extract.shapes.
+    chunk_evidence), for the shape checks."""
     from splatlabel.extract.shapes import chunk_evidence
 
-    evidence = chunk_evidence([world_returns(seq, i) for i in frames], config.completion,
-                              config.shapes)
+    frames = list(returns)
+    evidence = chunk_evidence(list(returns.values()), config.completion, config.shapes)
     write_frame_arrays(unit_output(ctx, "views", SHAPE_HEIGHT_FILE),
                        {i: e.height for i, e in zip(frames, evidence, strict=True)}, SHAPE_HEIGHT)
     write_frame_arrays(unit_output(ctx, "views", SHAPE_COLUMN_FILE),
@@ -202,18 +205,19 @@ def write_shape_evidence(ctx: StageContext, seq: Sequence, frames: list[int],
                        SHAPE_COLUMN)
 
 
-def write_completion(ctx: StageContext, seq: Sequence, labels: Mapping[int, np.ndarray],
-                     config: ExtractConfig) -> bool:
+def write_completion(ctx: StageContext, returns: Mapping[int, np.ndarray],
+                     labels: Mapping[int, np.ndarray], config: ExtractConfig) -> bool:
     """Fit the chunk's geometric completion on the view labels and store its class and
     probability per point (splatlabel.extract.completion), with the shape checks on also its
     most probable class that is no object; False when too few points were seen to fit it
-    (then nothing is stored and extraction keeps its fallback)."""
-    from splatlabel.extract.completion import complete_chunk, world_returns
-    from splatlabel.extract.shapes import object_classes
+    (then nothing is stored and extraction keeps its fallback). returns: frame -> [N, 4] world
+    returns of the chunk's frames."""
+    from splatlabel.extract.completion import complete_chunk
+    from splatlabel.extract.shapes import alternative_leave_out
 
-    frames = sorted(labels)
-    objects = object_classes(config.shapes.object_categories) if config.shapes.enabled else None
-    done = complete_chunk([world_returns(seq, i) for i in frames], [labels[i] for i in frames],
+    frames = list(returns)
+    objects = alternative_leave_out(config.shapes)
+    done = complete_chunk([returns[i] for i in frames], [labels[i] for i in frames],
                           train_preset(ctx).model.num_classes, config.completion, objects)
     if done is None:
         return False

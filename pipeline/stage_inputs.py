@@ -150,7 +150,8 @@ def with_view_labels(ctx: StageContext, jobs: list[FrameJob],
         jobs = with_shape_evidence(ctx, manifest, jobs)
     if not manifest.meta.get("completed"):
         return jobs
-    return with_completion(ctx, manifest, jobs)
+    # with the shape checks on, the views unit also stored the completion's alternative
+    return with_completion(ctx, manifest, jobs, alternative=bool(manifest.meta.get("shapes")))
 
 
 def with_shape_evidence(ctx: StageContext, manifest: Manifest,
@@ -194,21 +195,21 @@ def unit_frame_arrays(ctx: StageContext, manifest: Manifest, jobs: list[FrameJob
     return arrays
 
 
-def with_completion(ctx: StageContext, manifest: Manifest,
-                    jobs: list[FrameJob]) -> list[FrameJob]:
-    """The jobs with the completion a views unit stored for their frames."""
+def with_completion(ctx: StageContext, manifest: Manifest, jobs: list[FrameJob],
+                    alternative: bool) -> list[FrameJob]:
+    """The jobs with the completion a views unit stored for their frames (with its
+    alternative class when `alternative`)."""
     from splatlabel.extract.completion import Completion
 
     labels, probability = unit_frame_arrays(
         ctx, manifest, jobs, ((COMPLETION_LABELS_FILE, COMPLETION_LABELS),
                               (COMPLETION_PROBABILITY_FILE, COMPLETION_PROBABILITY)))
-    alternative = None  # stored with the shape checks on
-    if any(rel.endswith(COMPLETION_ALTERNATIVE_FILE) for rel in manifest.files):
-        (alternative,) = unit_frame_arrays(ctx, manifest, jobs, ((COMPLETION_ALTERNATIVE_FILE,
-                                                                  COMPLETION_ALTERNATIVE),))
+    second = (unit_frame_arrays(ctx, manifest, jobs, ((COMPLETION_ALTERNATIVE_FILE,
+                                                       COMPLETION_ALTERNATIVE),))[0]
+              if alternative else None)
     return [dataclasses.replace(job, completion=Completion(
         labels[job.index], probability[job.index].astype(np.float32),
-        None if alternative is None else alternative[job.index])) for job in jobs]
+        None if second is None else second[job.index])) for job in jobs]
 
 
 def labelled_positions(inputs: StageInputs) -> list[int]:

@@ -30,7 +30,12 @@ from splatlabel.baselines.voting import VotingConfig
 from splatlabel.data.chunks import Chunk, ChunkConfig, central_chunk_for_frame, chunks_for
 from splatlabel.extract.completion import CompletionConfig, complete_chunk, world_returns
 from splatlabel.extract.config import DEFAULT as DEFAULT_EXTRACT
-from splatlabel.extract.shapes import ShapeConfig, check_shapes, chunk_evidence, object_classes
+from splatlabel.extract.shapes import (
+    ShapeConfig,
+    alternative_leave_out,
+    check_shapes,
+    chunk_evidence,
+)
 from splatlabel.extract.views import view_posteriors
 
 
@@ -55,9 +60,9 @@ def label_chunk(seq, source, frames: list[int], targets: list[int],
     returns = [world_returns(seq, i) for i in frames]
     done = None
     if cfg.completion.enabled:
-        objects = object_classes(cfg.shapes.object_categories) if cfg.shapes.enabled else None
         done = complete_chunk(returns, [posteriors[i].labels for i in frames],
-                              source.num_classes, cfg.completion, objects)
+                              source.num_classes, cfg.completion,
+                              alternative_leave_out(cfg.shapes))
     completion = dict(zip(frames, done, strict=True)) if done is not None else {}
     evidence = (dict(zip(frames, chunk_evidence(returns, cfg.completion, cfg.shapes),
                          strict=True)) if cfg.shapes.enabled else {})

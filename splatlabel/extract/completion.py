@@ -191,11 +191,16 @@ def voxelise(frames: list[np.ndarray], size: float) -> Voxels:
     return Voxels(means[:, :3], means[:, 3].astype(np.float32), of_return)
 
 
+def height_above_ground(centres: np.ndarray, cfg: CompletionConfig) -> np.ndarray:
+    """float64 [V]: each voxel centre's [V, 3] height above the local ground of the centres."""
+    keys, ground = ground_heights(centres, cfg.ground_cell, cfg.ground_percentile)
+    return centres[:, 2] - local_ground(centres, keys, ground, cfg.ground_cell)
+
+
 def voxel_features(voxels: Voxels, cfg: CompletionConfig) -> np.ndarray:
     """float32 [V, F] features of each voxel (module docstring)."""
     centres = voxels.centres
-    keys, ground = ground_heights(centres, cfg.ground_cell, cfg.ground_percentile)
-    height = centres[:, 2] - local_ground(centres, keys, ground, cfg.ground_cell)
+    height = height_above_ground(centres, cfg)
     tree = cKDTree(centres)
     parts = [height[:, None].astype(np.float32), voxels.intensity[:, None]]
     parts += [shape_features(centres, tree, centres, r, cfg.neighbours) for r in cfg.radii]

@@ -38,8 +38,7 @@ from splatlabel.classes import SEMANTICKITTI19, TO_CATEGORIES6
 from splatlabel.extract.completion import (
     Completion,
     CompletionConfig,
-    ground_heights,
-    local_ground,
+    height_above_ground,
     voxelise,
 )
 from splatlabel.extract.views import ViewPosterior
@@ -111,10 +110,8 @@ def chunk_evidence(frames: list[np.ndarray], completion: CompletionConfig,
     above the ground use the completion's voxels and ground cells, so both see one ground.
     """
     voxels = voxelise(frames, completion.voxel_size)
-    centres = voxels.centres
-    keys, ground = ground_heights(centres, completion.ground_cell, completion.ground_percentile)
-    height = (centres[:, 2] - local_ground(centres, keys, ground, completion.ground_cell))
-    share = column_shares(centres, cfg)
+    height = height_above_ground(voxels.centres, completion)
+    share = column_shares(voxels.centres, cfg)
     bounds = np.cumsum([0] + [len(f) for f in frames])
     return [ShapeEvidence(height[voxels.of_return[a:b]].astype(np.float32),
                           share[voxels.of_return[a:b]])
@@ -130,6 +127,12 @@ def object_classes(categories: tuple[str, ...]) -> np.ndarray:
     """int64 [C] indices of the classes whose category is one of `categories`."""
     return np.array([k for k, name in enumerate(SEMANTICKITTI19)
                      if TO_CATEGORIES6[name] in categories], dtype=np.int64)
+
+
+def alternative_leave_out(cfg: ShapeConfig) -> np.ndarray | None:
+    """int64 [C] the classes the completion's `alternative` must avoid (the object classes),
+    or None with the checks off: then no alternative is asked for."""
+    return object_classes(cfg.object_categories) if cfg.enabled else None
 
 
 def cluster_tops(points: np.ndarray, members: np.ndarray, height: np.ndarray,

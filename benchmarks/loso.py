@@ -17,12 +17,15 @@ are chosen on real data:
 
 All are re-applied exactly from the run's files: the Gaussians' vote (``gaussian_probs`` of the
 Parquet point tables), the views' top classes, the completion and the shape evidence (the
-store's ``views`` unit), on every point of each labelled frame (a vehicle cluster holds points
-without ground truth too); at the pipeline's defaults the rebuilt labels equal the written ones
-(checked, the count of points that differ is printed). For each sequence held out in turn, the
-(w, scale) pair with the lowest AUGRC(all), averaged over SplatLabel's seeds and the other
-sequences, is chosen with the checks at their defaults, then the checks' thresholds at that
-pair the same way, and every run is scored on the held-out sequence at the fold's constants.
+store's ``views`` unit, with the motion guard's ``moving_share`` where the tables have it),
+on every point of each labelled frame (a vehicle cluster holds points without ground truth
+too); at the pipeline's defaults the rebuilt labels equal the written ones (checked, the count
+of points that differ is printed; with the motion guard on, a few guarded points the shape
+checks relabelled may differ: their pre-check confidence is not stored). For each sequence
+held out in turn, the (w, scale) pair with the lowest AUGRC(all), averaged over SplatLabel's
+seeds and the other sequences, is chosen with the checks at their defaults, then the checks'
+thresholds at that pair the same way, and every run is scored on the held-out sequence at the
+fold's constants.
 Views+completion has no Gaussians: only its completion scale is refitted (on its own AUGRC);
 its shape checks stay at the defaults the run was written with.
 In-sample figures are at the defaults. Prints Markdown; ``--json`` keeps every figure.
@@ -42,10 +45,12 @@ import numpy as np
 import pyarrow.parquet as pq
 from suites import KITTI_REAL, shared_data_dir
 
+from pipeline.config import build_job, read_config_file
 from pipeline.files import (
     COMPLETION_ALTERNATIVE_FILE,
     COMPLETION_LABELS_FILE,
     COMPLETION_PROBABILITY_FILE,
+    CONFIG_FILE,
     SHAPE_COLUMN_FILE,
     SHAPE_HEIGHT_FILE,
     VIEW_CLASSES_FILE,
@@ -68,9 +73,10 @@ from splatlabel.eval.predictions import read_point_predictions
 from splatlabel.eval.selective import iou_risk_curves, rank_points
 from splatlabel.eval.tables import markdown_table
 from splatlabel.eval.verdicts import HYBRID  # folder and run name of the no-Gaussians baseline
-from splatlabel.extract.completion import BELOW_ONE, Completion
+from splatlabel.extract.completion import BELOW_ONE, Completion, CompletionConfig
 from splatlabel.extract.config import DEFAULT as DEFAULT_EXTRACT
 from splatlabel.extract.fusion import fuse
+from splatlabel.extract.points import moving_keeps
 from splatlabel.extract.shapes import ShapeEvidence, ShapeFindings, apply_shapes, find_shapes
 from splatlabel.extract.views import ViewPosterior
 from splatlabel.extract.writers import PARQUET_DIR
@@ -83,6 +89,7 @@ CLASS_SET = "semantickitti19"  # the class set of the targets
 SPLATLABEL_PREFIX = "splatlabel seed "  # run names of SplatLabel's seeds
 STORE_PREFIX = "store-seed"
 FIGURES = ("augrc_all", "miou_all", "augrc_camera", "miou_camera")  # scored per run and fold
+MOVING_SHARE = "moving_share"  # the Parquet column of the completion's motion guard
 
 
 def scores(gt: np.ndarray, pred: np.ndarray, confidence: np.ndarray) -> tuple[float, float]:
@@ -120,6 +127,10 @@ class FrameInputs:
     completion: Completion  # the geometry's class and probability
     evidence: ShapeEvidence  # heights and column shares
     written: tuple[np.ndarray, np.ndarray]  # (class index, confidence) [N] as written
+    moving: np.ndarray | None = None  # float32 [N] the moving Gaussians' vote share; None: the
+    # run's motion guard was off
+    guard: CompletionConfig = DEFAULT_EXTRACT.completion  # the run's completion settings (the
+    # motion guard's thresholds, as the job applied them)
     fused: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # weight
     # -> (class, confidence) of the seen points, computed once per weight
     findings: dict[float, ShapeFindings] = field(default_factory=dict)  # weight -> findings
@@ -140,7 +151,11 @@ class FrameInputs:
         index, confidence = self.written[0].copy(), self.written[1].copy()
         seen = self.posterior.classes[:, 0] >= 0
         index[seen], confidence[seen] = self.fused_labels(weight)
-        self.completion.apply(index, confidence, self.posterior.labels, scale)
+        # the job compared the Gaussians' class of an unseen point with the completion's
+        keep = None if self.moving is None else moving_keeps(
+            self.moving, self.evidence, self.guard,
+            self.gaussian.argmax(axis=1) != self.completion.labels)
+        self.completion.apply(index, confidence, self.posterior.labels, scale, keep)
         return index, confidence
 
     def labels(self, weight: float, scale: float,
@@ -228,11 +243,15 @@ def store_frames(store: Path, seq, frames: list[int]) -> list[FrameInputs]:
                                      ("column", SHAPE_COLUMN_FILE, SHAPE_COLUMN))}
     pred_dir = store / "sequences" / seq.path.name
     tables = pred_dir / PARQUET_DIR / "points"
+    guard = build_job(read_config_file(
+        str(store / "work" / seq.path.name / CONFIG_FILE))).extract.completion
     out = []
     for i in frames:
-        column = pq.read_table(tables / f"{seq.frame_ids[i]}.parquet",
-                               columns=["gaussian_probs"])["gaussian_probs"]
-        gaussian = np.asarray(column.combine_chunks().flatten(), dtype=np.float32)
+        table = pq.read_table(tables / f"{seq.frame_ids[i]}.parquet")
+        gaussian = np.asarray(table["gaussian_probs"].combine_chunks().flatten(),
+                              dtype=np.float32)
+        moving = (np.asarray(table[MOVING_SHARE], dtype=np.float32)
+                  if MOVING_SHARE in table.column_names else None)
         written = read_point_predictions(pred_dir, seq.frame_ids[i], lengths[i])
         out.append(FrameInputs(
             np.asarray(seq.scan(i))[:, :3], raw_to_index(seq.semantic(i)) >= 0,
@@ -243,7 +262,7 @@ def store_frames(store: Path, seq, frames: list[int]) -> list[FrameInputs]:
                        read["alternative"][i]),
             ShapeEvidence(read["height"][i].astype(np.float32),
                           read["column"][i].astype(np.float32)),
-            (written.index.copy(), written.confidence.copy())))
+            (written.index.copy(), written.confidence.copy()), moving, guard=guard))
     return out
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from quality_judging import VARIANCE_METRICS, Judgement, judge
 from quality_runs import LabellerRun, SceneResult
-from quality_scoring import headline, strip_curves
+from quality_scoring import MOVING_MIOU, MOVING_RIGHT, headline, strip_curves
 from suites import DEGRADE_RULE, Suite
 
 from splatlabel.errors import DataError
@@ -23,7 +23,7 @@ from splatlabel.eval.verdicts import ABLATION_METRICS, INPUT_ROW, fmt
 
 POINT_COLUMNS = ("mIoU-19", "mIoU-11", "mIoU-19@65.3", "mIoU-11@65.3", "recall@65.3",
                  "mIoU-19@47.32", "mIoU-11@47.32", "recall@47.32", "cat. mIoU", "AUGRC all",
-                 "AUGRC camera", "AUGRC unoccluded")
+                 "AUGRC camera", "AUGRC unoccluded", MOVING_MIOU, MOVING_RIGHT)
 OCCUPANCY_COLUMNS = ("occ IoU", "occ mIoU-19", "occ mIoU-18", "trail vox/frame", "trail fraction")
 OTHER_RUN_COLUMNS = ("mIoU-19", "mIoU-19@65.3", "AUGRC all", "occ mIoU-19", "trail fraction")
 SUMMARY_COLUMNS = ("mIoU-19", "mIoU-19 camera", "mIoU-19 own_view", "mIoU-19@65.3", "AUGRC all",

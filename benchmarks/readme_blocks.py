@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from fusion_headroom import markdown as headroom_table
 from loso import markdown as loso_table
 from quality import ablation_key
 from quality_judging import Judgement, judge
@@ -28,7 +29,7 @@ from quality_report import (
     variant_table,
 )
 from quality_runs import LabellerRun
-from quality_scoring import headline
+from quality_scoring import MOVING_MIOU, MOVING_RIGHT, headline
 from segmenter_errors import headline_table as error_structure_table
 from suites import ABLATIONS, DEGRADE_RULE, SUITES, Suite
 
@@ -46,8 +47,9 @@ HIGHWAY_HARD_LABELS = "ablations-highway-hard-labels-seed0"
 KITTI_MINI = "kitti-mini-seed0"
 REAL_COLUMNS = ("mIoU-19", "mIoU-19 camera", "mIoU-19 own_view", "mIoU-19@65.3", "AUGRC all",
                 "AUGRC camera", "AUGRC own_view")  # means of the real-data suite
-SYNTHETIC_COLUMNS = ("mIoU-19", "mIoU-19@65.3", "AUGRC all", "AUGRC camera", "occ IoU",
-                     "occ mIoU-19", "trail fraction")  # means of the suites with voxel labels
+SYNTHETIC_COLUMNS = ("mIoU-19", "mIoU-19@65.3", "AUGRC all", "AUGRC camera", MOVING_MIOU,
+                     MOVING_RIGHT, "occ IoU", "occ mIoU-19",
+                     "trail fraction")  # means of the suites with voxel labels
 UNSEEN_ROWS = ("views+completion", "SplatLabel")  # breakdown rows that label unseen points
 PER_SCENE_MIN_SCENES = 2  # a per-scene table is shown only for this many scenes or more
 LINE_LENGTH = 100  # the README's prose and command lines are wrapped at this many characters
@@ -161,7 +163,9 @@ def means_caption(scenes: int, columns: tuple[str, ...]) -> str:
     what = f"Means over the {scenes} scenes" if scenes > 1 else "The one scene"
     trails = "; trail fraction: trail voxels per moving-actor voxel" if (
         "trail fraction" in columns) else ""
-    return wrapped(f"{what} (percent; AUGRC x 100, lower is better{trails}):")
+    moving = (f"; {MOVING_MIOU}, {MOVING_RIGHT}: the points of moving actors, mIoU over the "
+              "classes they hold and the share labelled right") if MOVING_MIOU in columns else ""
+    return wrapped(f"{what} (percent; AUGRC x 100, lower is better{trails}{moving}):")
 
 
 def quality_means(q: QualityResult, columns: tuple[str, ...], per_scene: bool = True) -> str:
@@ -450,6 +454,17 @@ def segmenter(results: Path) -> str:
          "best temperature", "NLL there", "s / image"], rows)])
 
 
+def kitti_real_headroom(results: Path) -> str:
+    """What a rule choosing between the Gaussians' and the views' classes could still win
+    (results/kitti-real/headroom.json, `benchmarks/fusion_headroom.py`)."""
+    source = f"{KITTI_REAL}/headroom.json"
+    figures = json.loads((results / source).read_text())
+    return "\n".join([json_source(source, " Camera-domain mIoU-19 before the shape checks, "
+                                           "mean over SplatLabel's training seeds; the gates "
+                                           "are fitted on the six other sequences."), "",
+                      headroom_table(figures)])
+
+
 def segmenter_errors(results: Path) -> str:
     """The real segmenter's error structure beside the oracle presets', real and synthetic."""
     source = "segmenter-errors/errors.json"
@@ -615,6 +630,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "kitti-real-targets": kitti_real_targets, "kitti-real-sequences": kitti_real_sequences,
     "kitti-real-ablations": kitti_real_ablations, "kitti-real-breakdown": kitti_real_breakdown,
     "kitti-real-unseen": kitti_real_unseen, "kitti-real-loso": kitti_real_loso,
+    "kitti-real-headroom": kitti_real_headroom,
     "standard-targets": standard_targets, "standard-scenes": standard_scenes,
     "standard-ablations": standard_ablations, "standard-seeds": standard_seeds,
     "kitti-mini": kitti_mini, "pictures": pictures, "segmenter": segmenter,

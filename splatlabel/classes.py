@@ -57,6 +57,7 @@ MOVING_TO_STATIC: dict[int, int] = {
     252: 10, 253: 31, 254: 30, 255: 32, 256: 16, 257: 13, 258: 18, 259: 20,
 }
 STATIC_TO_MOVING: dict[int, int] = {v: k for k, v in MOVING_TO_STATIC.items()}
+_MOVING_RAW_IDS = np.array(sorted(MOVING_TO_STATIC), dtype=np.uint32)
 
 # Official colour map, converted from the config's BGR to RGB, per raw id.
 RAW_COLORS_RGB: dict[int, tuple[int, int, int]] = {
@@ -168,6 +169,11 @@ def raw_to_learning(raw: np.ndarray) -> np.ndarray:
     raw: any shape; the result has the same shape.
     """
     return _RAW_TO_LEARNING_LUT[np.asarray(raw).astype(np.uint32) & 0xFFFF]
+
+
+def is_moving_raw(raw: np.ndarray) -> np.ndarray:
+    """bool, raw's shape: the raw id (upper 16 instance bits ignored) is a moving class."""
+    return np.isin(np.asarray(raw).astype(np.uint32) & 0xFFFF, _MOVING_RAW_IDS)
 
 
 def raw_to_index(raw: np.ndarray) -> np.ndarray:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from splatlabel.classes import raw_to_index
+from splatlabel.classes import is_moving_raw, raw_to_index
 from splatlabel.data import open_sequence
 from splatlabel.eval.__main__ import main, parse_frames, parse_labellers
 from splatlabel.eval.domains import DomainConfig, domain_masks
@@ -40,7 +40,7 @@ def test_points_json_layout_and_perfect_labeller(kitti_mini, tmp_path, capsys):
     assert set(k19) >= {"miou", "iou", "augrc", "augrc_per_class", "at_recall"}
     assert set(k19["at_recall"]) == {"65.3", "47.32"}
     assert set(k19["at_recall"]["65.3"]) >= {"miou", "iou", "recall"}
-    assert set(result["domains"]) == {"all", "camera", "unoccluded", "own_view"}
+    assert set(result["domains"]) == {"all", "camera", "unoccluded", "own_view", "moving"}
     assert set(result["domains"]["camera"]) >= {"recall", "augrc"}
     assert k19["augrc"] == pytest.approx(0.0) and k19["miou_present"] == pytest.approx(100.0)
     for name in ("merged11", "categories6"):  # both sides remapped once, still perfect
@@ -53,8 +53,13 @@ def test_points_json_layout_and_perfect_labeller(kitti_mini, tmp_path, capsys):
     domains = result["domains"]
     assert 0 < domains["unoccluded"]["recall"] <= domains["camera"]["recall"] < 100
     assert 0 < domains["own_view"]["recall"] <= domains["unoccluded"]["recall"]
-    gt = np.concatenate([raw_to_index(open_sequence(kitti_mini).semantic(i)) for i in range(3)])
+    raw = np.concatenate([open_sequence(kitti_mini).semantic(i) for i in range(3)])
+    gt = raw_to_index(raw)
     assert result["num_points"] == int((gt >= 0).sum())
+    moving = is_moving_raw(raw)[gt >= 0]  # the ground truth's moving points, whatever the views
+    assert domains["moving"]["num_points"] == int(moving.sum()) > 0  # 00 has moving cars
+    assert domains["moving"]["accuracy"] == pytest.approx(100.0)
+    assert domains["moving"]["miou_present"] == pytest.approx(100.0)
     assert "| labeller |" in capsys.readouterr().out
 
 

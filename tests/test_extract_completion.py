@@ -17,7 +17,8 @@ from splatlabel.extract.completion import (
     voxelise,
 )
 from splatlabel.extract.config import DEFAULT
-from splatlabel.extract.points import label_points
+from splatlabel.extract.points import label_points, label_scan, moving_keeps
+from splatlabel.extract.shapes import ShapeEvidence
 from splatlabel.model.state import GaussianFrameState
 
 GROUND, WALL = 8, 12  # class indices of road and building
@@ -127,6 +128,32 @@ def test_what_the_gaussians_move_keeps_their_class_instead_of_the_completion():
     kept, _, _ = label_points(one_gaussian(car, 1.0), points, np.eye(4), off,
                               view_labels=unseen, completion=completion)
     assert kept.tolist() == [50, 50]  # at 1 (the default) the geometry labels movers too
+
+
+def test_the_ground_beside_a_mover_takes_the_completion_and_the_share_is_kept():
+    car = 0
+    points = np.array([[0.1, 0, 0], [0.2, 0, 0]], np.float32)
+    completion = Completion(np.array([GROUND, GROUND], np.int16),
+                            np.array([0.8, 0.8], np.float32))
+    on = replace(DEFAULT, completion=replace(DEFAULT.completion, enabled=True,
+                                             moving_share_max=0.5),
+                 points=replace(DEFAULT.points, keep_probs=True))
+    height = np.array([0.05, 1.5], np.float32)  # ground, then a car's roof
+    evidence = ShapeEvidence(height, np.zeros(2, np.float32))
+    labels = label_scan(one_gaussian(car, 1.0), points, np.eye(4), on,
+                        view_labels=np.array([-1, -1]), completion=completion,
+                        shape_evidence=evidence)
+    assert labels.raw.tolist() == [40, 10]  # the road at the car's foot does not move
+    np.testing.assert_allclose(labels.moving_share, [1.0, 1.0])
+    disagree = np.ones(2, bool)
+    assert moving_keeps(labels.moving_share, evidence, on.completion,
+                        disagree).tolist() == [False, True]
+    # without heights (the shape checks off: no evidence) the share alone decides
+    assert moving_keeps(labels.moving_share, None, on.completion,
+                        disagree).tolist() == [True, True]
+    # where the completion names the Gaussians' class, it keeps the point (and its confidence)
+    assert moving_keeps(labels.moving_share, evidence, on.completion,
+                        np.array([True, False])).tolist() == [False, False]
 
 
 def test_label_points_uses_the_completion_where_no_view_looked():

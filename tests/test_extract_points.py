@@ -21,6 +21,7 @@ from splatlabel.extract import (
 from splatlabel.extract.config import PointLabelConfig
 from splatlabel.extract.handmade import box_cloud, gaussian_set
 from splatlabel.extract.stitch import concatenate_states
+from splatlabel.extract.writers import write_points
 
 CAR, ROAD, BUILDING = 0, 8, 12  # class indices
 WITH_PROBS = replace(DEFAULT, points=replace(DEFAULT.points, keep_probs=True))
@@ -277,7 +278,18 @@ def test_extract_frames_writes_files_the_evaluator_reads(tmp_path):
     assert table.column("label").to_pylist() == first.raw.tolist()
     probs = np.asarray(table.column("probs").to_pylist())
     assert probs.shape == (3, NUM_CLASSES)
+    assert "moving_share" not in table.column_names  # no completion: the motion guard is idle
     assert summaries[0].low_band_fraction == pytest.approx(1 / 3)
+
+
+def test_write_points_keeps_the_moving_share_beside_the_votes(tmp_path):
+    raw = np.array([10, 40], np.uint32)
+    share = np.array([0.75, 0.0], np.float32)
+    write_points(tmp_path, "000000", raw, np.array([0.9, 0.5], np.float32),
+                 gaussian_probs=np.eye(2, NUM_CLASSES, dtype=np.float32), moving_share=share)
+    table = pq.read_table(tmp_path / "parquet" / "points" / "000000.parquet")
+    np.testing.assert_array_equal(np.asarray(table.column("moving_share")), share)
+    assert np.asarray(table.column("gaussian_probs").to_pylist()).shape == (2, NUM_CLASSES)
 
 
 def test_real_scans_labelled_from_oracle_gaussians_score_high(kitti_mini, tmp_path):

@@ -24,10 +24,10 @@ DEFAULT_JOB_HASHES = {
     "split": "e03f8b44edb6bebc5e5b1bfd502b797f9cb7b3822f770fbcfa232de48c0ea8ba",
     "precompute": "5ef31a8ded8445a10d1db285ac684778dd284ea11233c2d400981b8c633467a3",
     "train": "ca0c234485cdc6ac1bc4e6272008902db4ab4cf9588069bb81d1934196cea00b",
-    "views": "ee4265c1334b8e5ad836cd2c7efc849de82303935b448e3b0086be2afc229abf",
+    "views": "0b44a78c7cba899f9643827a2fc76acc623886f27a8f12e8dd1b102b4209ff27",
     "transients": "680e60f77b54c68c5cb30f43f03238effe206522cca089c969eba659eda15297",
-    "extract": "df1b92f158fbe0fff659f5a0d1d539c1ae7ec14c0c659d0ce293d615d2128af8",
-    "stitch": "df1b92f158fbe0fff659f5a0d1d539c1ae7ec14c0c659d0ce293d615d2128af8",
+    "extract": "bb450afe0d737270dc8ce4e056430f8dd35a5b6fa169846763fb2ac680937172",
+    "stitch": "bb450afe0d737270dc8ce4e056430f8dd35a5b6fa169846763fb2ac680937172",
     "evaluate": "44136fa355b3678a1146ad16f7e8649e94fb4fc21fe77e8310c060f61caaff8a",
     "pictures": "48718305b7e1f4d8ecb1c007cebc45a32691f66665119cf4d3104e18ded1c5e9",
 }
@@ -35,7 +35,7 @@ DEMO_JOB_HASHES = DEFAULT_JOB_HASHES | {
     "split": "bd646e33283301d15cf5ae4ba639e8853f8809cc3beadcc200e59b10d5039bad",
     "precompute": "f062c0d6fe846876943319722378380f5b6d540337d3295cc8ff71398bd8f996",
     "train": "bfa0e85ac0a0925d8eef7f312a7a4e1c6bcb7e4f4b5421d608276e8255adcfd8",
-    "views": "c6960dd77b9b7f241db6b8373347275e6661750a01770ace7ba26fe43f8886cc",
+    "views": "936efc95dc24b6149355f6fbeede1ef720ee7275b1498753fa660b52af7dd177",
 }
 
 

@@ -4,6 +4,7 @@ checks' thresholds (benchmarks/loso.py) on hand-made runs."""
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,19 @@ def test_labels_refit_the_seen_points_by_weight_and_the_completed_ones_by_scale(
     assert pred.tolist() == [ROAD, VEGETATION, CAR]  # the surer views win
     assert confidence[1] == pytest.approx(0.8 * 0.5)
     assert confidence[2] == pytest.approx(0.05)  # neither constant touches it
+
+
+def test_a_completed_point_the_gaussians_move_keeps_their_class():
+    frame = frame_with_one_seen_point()
+    frame.moving = np.array([0.0, 0.9, 0.0], np.float32)  # the unseen point moves, 2 m high
+    frame.guard = replace(frame.guard, moving_share_max=0.5)  # the run's guard was on
+    frame.written[0][1] = CAR  # so the job wrote the Gaussians' class there
+    pred, _ = scored(frame).labels(0.3, 0.8)
+    assert pred.tolist() == [ROAD, CAR, CAR]  # the Gaussians' car, not the completion's tree
+    frame.evidence.height[1] = 0.0  # on the ground: the completion's class
+    frame.fused.clear()
+    pred, _ = scored(frame).labels(0.3, 0.8)
+    assert pred.tolist() == [ROAD, VEGETATION, CAR]
 
 
 def test_labels_refit_the_shape_checks_thresholds():

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from splatlabel.classes import CLASS_SETS, ClassSet, raw_to_index
+from splatlabel.classes import CLASS_SETS, ClassSet, is_moving_raw, raw_to_index
 from splatlabel.errors import DataError
 from splatlabel.eval.confusion import IoUResult, confusion_matrix, iou_from_confusion
 from splatlabel.eval.domains import DOMAINS, DomainConfig, domain_masks
@@ -31,6 +31,9 @@ from splatlabel.eval.selective import (
 PERCENT = 100.0
 DEFAULT_RECALLS = (65.3, 47.32)  # the operating points of LeAP and UniLiPs (paper, Sec. IV)
 POINT_SETS = ("semantickitti19", "merged11", "categories6")
+# Domains the ground truth defines: "moving", the points of moving objects (raw ids 252-259)
+LABEL_DOMAINS: tuple[str, ...] = ("moving",)
+ALL_DOMAINS: tuple[str, ...] = (*DOMAINS, *LABEL_DOMAINS)
 
 
 @dataclass(frozen=True)
@@ -72,9 +75,11 @@ def gather_points(seq, pred_dir: str | Path, frames: list[int] | None = None,
     """
     frames = evaluation_frames(seq, frames)
     masks = frame_domains(seq, frames, cfg) if masks is None else masks
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("gt", "pred", "conf", "frame", *DOMAINS)}
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("gt", "pred", "conf", "frame",
+                                                           *ALL_DOMAINS)}
     for n, i in enumerate(frames):
-        gt = raw_to_index(seq.semantic(i))
+        raw = seq.semantic(i)
+        gt = raw_to_index(raw)
         pred = read_point_predictions(pred_dir, seq.frame_ids[i], gt.size)
         keep = gt >= 0
         parts["gt"].append(gt[keep])
@@ -83,9 +88,10 @@ def gather_points(seq, pred_dir: str | Path, frames: list[int] | None = None,
         parts["frame"].append(np.full(int(keep.sum()), i, dtype=np.int32))
         for name in DOMAINS:
             parts[name].append(masks[name][n][keep])
+        parts["moving"].append(is_moving_raw(raw)[keep])
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     return EvaluatedPoints(cat["gt"], cat["pred"], cat["conf"], cat["frame"],
-                           {name: cat[name] for name in DOMAINS}, frames)
+                           {name: cat[name] for name in ALL_DOMAINS}, frames)
 
 
 def evaluation_frames(seq, frames: list[int] | None) -> list[int]:
@@ -173,7 +179,7 @@ def evaluate_points(points: EvaluatedPoints, cfg: PointEvalConfig = PointEvalCon
     sets = {name: evaluate_set_selective(points.gt19, points.pred19, points.confidence, name, cfg,
                                          ranking) for name in cfg.class_sets}
     domains = {}
-    for name in DOMAINS:
+    for name in ALL_DOMAINS:
         inside = points.domains[name]
         entry = {"recall": PERCENT * float(inside.mean()) if total else 0.0,
                  "num_points": int(inside.sum())}
@@ -186,7 +192,10 @@ def evaluate_points(points: EvaluatedPoints, cfg: PointEvalConfig = PointEvalCon
                 suffix = "" if set_name == "semantickitti19" else f"_{set_name}"
                 entry[f"augrc{suffix}"] = scores["augrc"]
                 entry[f"miou{suffix}"] = scores["miou"]
+                entry[f"miou_present{suffix}"] = scores["miou_present"]
                 if not suffix:
+                    entry["accuracy"] = PERCENT * float(np.mean(
+                        points.gt19[inside] == points.pred19[inside]))
                     entry["augrc_per_class"] = scores["augrc_per_class"]
                     entry["augrc_pointwise"] = scores["augrc_pointwise"]
         domains[name] = entry

@@ -19,9 +19,11 @@ prediction. Per voxel (:func:`voxel_features`), at the mean of its returns:
   ``cloud_stride``-th return): linearity, planarity and scattering from the covariance's
   eigenvalues, the verticality of the normal, the spread, the neighbour count and the height span.
 
-With `moving_share_max` below 1, a point whose Gaussians the 4D model moves keeps their class
-(applied in :func:`splatlabel.extract.points.label_points`): a static classifier of geometry
-cannot tell a passing car from the building behind it.
+With the motion guard on (`moving_share_max` below 1; off by default), a point whose Gaussians
+the 4D model moves (more than that share of its vote), that stands `moving_min_height_m` above
+the ground and that they give another class keeps their class
+(:func:`splatlabel.extract.points.moving_keeps`): a static classifier of geometry cannot tell a
+passing car from the building behind it, and the road beside the car does not move.
 
 The classifier (:func:`fit_classifier`) is a two-layer MLP trained by Adam on standardised
 features, with a fixed seed and torch's CPU kernels: the same chunk gives the same labels.
@@ -80,8 +82,11 @@ class CompletionConfig:
     camera-seen points by it, not all after them."""
     moving_share_max: float = 1.0
     """A point whose Gaussian vote is more than this share from moving Gaussians keeps their class
-    (the 4D model tracks it, static geometry cannot know it); 1 keeps none, as the published figures
-    were measured, 0.5 is the measured option."""
+    (the motion guard: the 4D model tracks it, static geometry cannot know it); 1 keeps none, the
+    default (the 4D model's class of such points was measured right less often; 0.5 the option)."""
+    moving_min_height_m: float = 0.2
+    """Metres above the local ground a point must stand to keep the moving Gaussians' class: the
+    ground under and beside a moving actor does not move (needs the shape evidence's heights)."""
 
 
 def cell_keys(xy: np.ndarray, cell: float, offset: tuple[int, int] = (0, 0)) -> np.ndarray:

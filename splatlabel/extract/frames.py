@@ -94,7 +94,7 @@ def extract_frames(states: StateProvider, jobs: Sequence[FrameJob], out_dir: str
                                 job.shape_evidence)
             raw, confidence = labels.raw, labels.confidence
             write_points(out_dir, job.frame_id, raw, confidence, labels.probs,
-                         config.write_parquet, labels.gaussian_probs)
+                         config.write_parquet, labels.gaussian_probs, labels.moving_share)
             num = int(raw.size)
             if np.isfinite(confidence).any():
                 mean_conf = float(np.nanmean(confidence))

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from splatlabel.classes import index_to_raw
-from splatlabel.extract.completion import Completion
+from splatlabel.extract.completion import Completion, CompletionConfig
 from splatlabel.extract.config import DEFAULT, ExtractConfig, PointLabelConfig, ViewCheckConfig
 from splatlabel.extract.fusion import fuse_seen
 from splatlabel.extract.gaussians import check_scan, transform_points
@@ -296,6 +296,8 @@ class PointLabels:
     # None unless `points.keep_probs`
     gaussian_probs: np.ndarray | None  # float32 [N, K] the Gaussians' own vote, before the
     # views' fusion and the completion; None unless `points.keep_probs`
+    moving_share: np.ndarray | None = None  # float32 [N] the vote weight of moving Gaussians;
+    # None unless `points.keep_probs` and the completion's motion guard is on
 
 
 def label_points(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.ndarray,
@@ -326,7 +328,8 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
     taken from `view_posterior` when None);
     completion: the geometry's classes of the points (`splatlabel.extract.completion`), taken
     where view_labels says no view saw the point, when `config.completion.enabled`, except
-    where more than `completion.moving_share_max` of the vote comes from moving Gaussians;
+    where the point stands above the ground and more than `completion.moving_share_max` of its
+    vote comes from moving Gaussians (:func:`moving_keeps`);
     view_posterior: the views' top classes of each point, fused with the Gaussians' vote where
     a view saw it when `config.fusion.enabled` (`splatlabel.extract.fusion`);
     shape_evidence: the chunk geometry at each point, for the shape checks when
@@ -361,7 +364,8 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
         # what the 4D model tracks as moving keeps its class: static geometry cannot know it
         taken = completion.apply(index, confidence, np.asarray(view_labels),
                                  config.completion.confidence_scale,
-                                 keep=moving > config.completion.moving_share_max
+                                 keep=moving_keeps(moving, shape_evidence, config.completion,
+                                                   index != completion.labels)
                                  if keeps_moving else None)
         if keep:
             probs = probs.copy() if probs is gaussian else probs
@@ -373,7 +377,21 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
                                 completion if completes else None)
         probs = probs if checked is None else checked
     raw = index_to_raw(index).astype(np.uint32)
-    return PointLabels(raw, confidence, probs if keep else None, gaussian if keep else None)
+    return PointLabels(raw, confidence, probs if keep else None, gaussian if keep else None,
+                       moving if keep else None)
+
+
+def moving_keeps(moving: np.ndarray, evidence: ShapeEvidence | None, cfg: CompletionConfig,
+                 disagree: np.ndarray) -> np.ndarray:
+    """bool [N]: the points whose vote is more than `cfg.moving_share_max` from moving Gaussians
+    (moving [N], the shares), whose Gaussians' class differs from the completion's (disagree
+    [N]; where both agree the completion's confidence ranks the point) and, where the shape
+    evidence gives heights, that stand at least `cfg.moving_min_height_m` above the ground:
+    they keep the Gaussians' class and confidence."""
+    keeps = (moving > cfg.moving_share_max) & disagree
+    if evidence is not None:
+        keeps &= evidence.height >= cfg.moving_min_height_m
+    return keeps
 
 
 def shape_checked(index: np.ndarray, confidence: np.ndarray, probs: np.ndarray | None,

@@ -11,7 +11,8 @@ Per sequence output directory ``DIR`` (``<store>/sequences/<seq>/``):
 * Parquet tables of the same data: ``parquet/points/<frame>.parquet`` (columns ``label`` uint32,
   ``confidence`` float32 and, when kept, ``probs`` and ``gaussian_probs``: fixed-size lists of
   K float32, the final distribution and the Gaussians' own vote before the views' fusion and
-  the completion) and
+  the completion, and ``moving_share`` float32, the vote weight of moving Gaussians, where the
+  completion's motion guard is on) and
   ``parquet/<voxel dir>/<frame>.parquet`` (occupied voxels only: ``i, j, k`` uint16, ``label``
   uint16, ``invalid`` bool; grid in the schema metadata).
 """
@@ -42,9 +43,10 @@ def voxel_dir_name(grid: VoxelGrid) -> str:
 
 def write_points(out_dir: str | Path, frame_id: str, raw: np.ndarray, confidence: np.ndarray,
                  probs: np.ndarray | None = None, parquet: bool = True,
-                 gaussian_probs: np.ndarray | None = None) -> None:
-    """Point labels raw [N] uint32, confidence [N] float32 and optional probs [N, K] and
-    gaussian_probs [N, K] (Parquet only)."""
+                 gaussian_probs: np.ndarray | None = None,
+                 moving_share: np.ndarray | None = None) -> None:
+    """Point labels raw [N] uint32, confidence [N] float32 and optional probs [N, K],
+    gaussian_probs [N, K] and moving_share [N] (Parquet only)."""
     write_point_predictions(out_dir, frame_id, raw, confidence)
     if not parquet:
         return
@@ -54,6 +56,8 @@ def write_points(out_dir: str | Path, frame_id: str, raw: np.ndarray, confidence
         if values is not None:
             flat = pa.array(np.asarray(values, np.float32).reshape(-1))
             columns[name] = pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
+    if moving_share is not None:
+        columns["moving_share"] = pa.array(np.asarray(moving_share, np.float32))
     _write_table(Path(out_dir) / PARQUET_DIR / "points" / f"{frame_id}.parquet", pa.table(columns))
 
 

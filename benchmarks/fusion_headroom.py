@@ -38,9 +38,9 @@ from splatlabel.classes import CLASS_SETS
 from splatlabel.data import open_sequence
 from splatlabel.eval.confusion import evaluate_set
 from splatlabel.eval.tables import markdown_table
-from splatlabel.extract.fusion import view_distribution
+from splatlabel.extract.config import DEFAULT as DEFAULT_EXTRACT
+from splatlabel.extract.fusion import fuse, view_distribution
 
-MIN_PROBABILITY = 1e-4  # both experts are clipped to this before the log, as the fusion does
 FIT_POINTS = 40_000  # seen points with ground truth drawn per run to fit a gate
 FIT_ITERATIONS = 60  # L-BFGS iterations of a gate's fit
 FIT_SEED = 0  # seeds the points drawn for the fit
@@ -58,6 +58,7 @@ class SeenPoints:
     log_gaussian: np.ndarray  # float32 [S, K] log of the Gaussians' vote on the seen points
     log_views: np.ndarray  # float32 [S, K] log of the views' distribution there
     features: np.ndarray  # float32 [S, F] the gate's features
+    product: np.ndarray  # int64 [S] the pipeline's fused class there
 
 
 def gate_features(gaussian: np.ndarray, views: np.ndarray) -> np.ndarray:
@@ -82,11 +83,21 @@ def seen_points(run: ScoredRun) -> SeenPoints:
     gaussian, classes = np.concatenate(gaussian)[cam], np.concatenate(classes)[cam]
     probs = np.concatenate(probs)[cam]
     seen = classes[:, 0] >= 0
-    views = view_distribution(classes[seen], probs[seen], gaussian.shape[1])
-    g = np.clip(gaussian[seen], MIN_PROBABILITY, 1.0)
-    v = np.clip(views, MIN_PROBABILITY, 1.0)
-    return SeenPoints(run.gt[cam], np.concatenate(base)[cam], seen, np.log(g), np.log(v),
-                      gate_features(g, v))
+    return SeenPoints(run.gt[cam], np.concatenate(base)[cam], seen,
+                      *experts(gaussian[seen], classes[seen], probs[seen]))
+
+
+def experts(gaussian: np.ndarray, classes: np.ndarray, probs: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(log p_g, log p_v [S, K], gate features [S, F], the pipeline's fused class [S]) of seen
+    points: the Gaussians' vote gaussian [S, K] and the views' top classes and probabilities
+    classes, probs [S, k], both clipped as the fusion clips them."""
+    fusion = DEFAULT_EXTRACT.fusion
+    views = view_distribution(classes, probs, gaussian.shape[1])
+    g = np.clip(gaussian, fusion.min_probability, 1.0)
+    v = np.clip(views, fusion.min_probability, 1.0)
+    product = fuse(gaussian, classes, probs, fusion).argmax(axis=1)
+    return np.log(g), np.log(v), gate_features(g, v), product
 
 
 def gate_scores(theta: torch.Tensor, bias: torch.Tensor, log_g: torch.Tensor,
@@ -149,11 +160,9 @@ def figures(points: SeenPoints, gates: dict[str, tuple[torch.Tensor, torch.Tenso
     """Camera-domain mIoU of every row of ROWS for one run."""
     gaussian = points.log_gaussian.argmax(axis=1)
     views = points.log_views.argmax(axis=1)
-    product = (DEFAULT_WEIGHT * points.log_gaussian
-               + (1.0 - DEFAULT_WEIGHT) * points.log_views).argmax(axis=1)
     gt_seen = points.gt[points.seen]
     oracle = np.where(gaussian == gt_seen, gaussian, views)
-    labels = {ROWS[0]: views, ROWS[1]: gaussian, ROWS[2]: product, ROWS[5]: oracle}
+    labels = {ROWS[0]: views, ROWS[1]: gaussian, ROWS[2]: points.product, ROWS[5]: oracle}
     labels |= {name: rule_labels(points, *gate) for name, gate in gates.items()}
     return {row: camera_miou(points, labels[row]) for row in ROWS}
 

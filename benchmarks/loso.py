@@ -79,7 +79,7 @@ from splatlabel.extract.fusion import fuse
 from splatlabel.extract.points import moving_keeps
 from splatlabel.extract.shapes import ShapeEvidence, ShapeFindings, apply_shapes, find_shapes
 from splatlabel.extract.views import ViewPosterior
-from splatlabel.extract.writers import PARQUET_DIR
+from splatlabel.extract.writers import GAUSSIAN_PROBS_COLUMN, MOVING_SHARE_COLUMN, PARQUET_DIR
 
 DEFAULT_SCALE = DEFAULT_EXTRACT.completion.confidence_scale  # the scale the runs were written at
 DEFAULT_WEIGHT = DEFAULT_EXTRACT.fusion.gaussian_weight  # the fusion weight they were written at
@@ -89,7 +89,6 @@ CLASS_SET = "semantickitti19"  # the class set of the targets
 SPLATLABEL_PREFIX = "splatlabel seed "  # run names of SplatLabel's seeds
 STORE_PREFIX = "store-seed"
 FIGURES = ("augrc_all", "miou_all", "augrc_camera", "miou_camera")  # scored per run and fold
-MOVING_SHARE = "moving_share"  # the Parquet column of the completion's motion guard
 
 
 def scores(gt: np.ndarray, pred: np.ndarray, confidence: np.ndarray) -> tuple[float, float]:
@@ -153,8 +152,8 @@ class FrameInputs:
         index[seen], confidence[seen] = self.fused_labels(weight)
         # the job compared the Gaussians' class of an unseen point with the completion's
         keep = None if self.moving is None else moving_keeps(
-            self.moving, self.evidence, self.guard,
-            self.gaussian.argmax(axis=1) != self.completion.labels)
+            self.moving, self.gaussian.argmax(axis=1), self.completion, self.evidence,
+            self.guard)
         self.completion.apply(index, confidence, self.posterior.labels, scale, keep)
         return index, confidence
 
@@ -247,11 +246,13 @@ def store_frames(store: Path, seq, frames: list[int]) -> list[FrameInputs]:
         str(store / "work" / seq.path.name / CONFIG_FILE))).extract.completion
     out = []
     for i in frames:
-        table = pq.read_table(tables / f"{seq.frame_ids[i]}.parquet")
-        gaussian = np.asarray(table["gaussian_probs"].combine_chunks().flatten(),
+        path = tables / f"{seq.frame_ids[i]}.parquet"
+        guarded = MOVING_SHARE_COLUMN in pq.read_schema(path).names
+        table = pq.read_table(path, columns=[GAUSSIAN_PROBS_COLUMN,
+                                             *([MOVING_SHARE_COLUMN] if guarded else [])])
+        gaussian = np.asarray(table[GAUSSIAN_PROBS_COLUMN].combine_chunks().flatten(),
                               dtype=np.float32)
-        moving = (np.asarray(table[MOVING_SHARE], dtype=np.float32)
-                  if MOVING_SHARE in table.column_names else None)
+        moving = np.asarray(table[MOVING_SHARE_COLUMN], dtype=np.float32) if guarded else None
         written = read_point_predictions(pred_dir, seq.frame_ids[i], lengths[i])
         out.append(FrameInputs(
             np.asarray(seq.scan(i))[:, :3], raw_to_index(seq.semantic(i)) >= 0,

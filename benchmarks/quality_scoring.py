@@ -13,9 +13,10 @@ from pathlib import Path
 
 from quality_runs import LabellerRun, SceneResult, run_python
 
+from splatlabel.eval.points import MOVING_DOMAIN
+
 RECALLS = ("65.3", "47.32")  # recall levels of the tables (LeAP, UniLiPs), as the eval JSON keys
 DOMAINS = ("all", "camera", "unoccluded", "own_view")  # spatial domains of the AUGRC columns
-MOVING = "moving"  # the evaluator's domain of the points of moving objects (ground truth)
 MOVING_MIOU = "mIoU moving"  # mIoU over the classes present among the moving points
 MOVING_RIGHT = "% right moving"  # share of the moving points labelled right
 
@@ -94,7 +95,7 @@ def point_figures(points: dict) -> dict[str, float]:
     values |= {f"AUGRC {d}": domains[d]["augrc"] for d in DOMAINS if d in domains}
     values |= {f"mIoU-19 {d}": domains[d]["miou"] for d in DOMAINS[1:]
                if "miou" in domains.get(d, {})}
-    moving = domains.get(MOVING, {})
+    moving = domains.get(MOVING_DOMAIN, {})
     if "miou_present" in moving:  # over the classes the moving points hold (few of the 19)
         values |= {MOVING_MIOU: moving["miou_present"], MOVING_RIGHT: moving["accuracy"]}
     return values

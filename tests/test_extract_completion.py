@@ -145,15 +145,15 @@ def test_the_ground_beside_a_mover_takes_the_completion_and_the_share_is_kept():
                         shape_evidence=evidence)
     assert labels.raw.tolist() == [40, 10]  # the road at the car's foot does not move
     np.testing.assert_allclose(labels.moving_share, [1.0, 1.0])
-    disagree = np.ones(2, bool)
-    assert moving_keeps(labels.moving_share, evidence, on.completion,
-                        disagree).tolist() == [False, True]
+    cars = np.array([car, car])
+    assert moving_keeps(labels.moving_share, cars, completion, evidence,
+                        on.completion).tolist() == [False, True]
     # without heights (the shape checks off: no evidence) the share alone decides
-    assert moving_keeps(labels.moving_share, None, on.completion,
-                        disagree).tolist() == [True, True]
+    assert moving_keeps(labels.moving_share, cars, completion, None,
+                        on.completion).tolist() == [True, True]
     # where the completion names the Gaussians' class, it keeps the point (and its confidence)
-    assert moving_keeps(labels.moving_share, evidence, on.completion,
-                        np.array([True, False])).tolist() == [False, False]
+    assert moving_keeps(labels.moving_share, np.array([car, GROUND]), completion, evidence,
+                        on.completion).tolist() == [False, False]
 
 
 def test_label_points_uses_the_completion_where_no_view_looked():

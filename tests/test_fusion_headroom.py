@@ -26,9 +26,11 @@ def distribution(classes: list[int], top: float) -> np.ndarray:
 
 def points(gt: list[int], gaussian: list[int], views: list[int],
            top_g: float = 0.6, top_v: float = 0.8) -> fh.SeenPoints:
-    g, v = distribution(gaussian, top_g), distribution(views, top_v)
-    return fh.SeenPoints(np.array(gt), np.array(views), np.ones(len(gt), bool), np.log(g),
-                         np.log(v), fh.gate_features(g, v))
+    """Seen points whose views keep `top_v` on their class and 0.01 on the next two classes."""
+    classes = np.stack([np.array(views) + k for k in range(3)], axis=1) % NUM_CLASSES
+    probs = np.tile(np.float32([top_v, 0.01, 0.01]), (len(views), 1))
+    return fh.SeenPoints(np.array(gt), np.array(views), np.ones(len(gt), bool),
+                         *fh.experts(distribution(gaussian, top_g), classes, probs))
 
 
 def test_gate_features_read_each_experts_maximum_margin_and_their_agreement():

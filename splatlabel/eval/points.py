@@ -31,8 +31,8 @@ from splatlabel.eval.selective import (
 PERCENT = 100.0
 DEFAULT_RECALLS = (65.3, 47.32)  # the operating points of LeAP and UniLiPs (paper, Sec. IV)
 POINT_SETS = ("semantickitti19", "merged11", "categories6")
-# Domains the ground truth defines: "moving", the points of moving objects (raw ids 252-259)
-LABEL_DOMAINS: tuple[str, ...] = ("moving",)
+MOVING_DOMAIN = "moving"  # the points the ground truth calls moving objects (raw ids 252-259)
+LABEL_DOMAINS: tuple[str, ...] = (MOVING_DOMAIN,)  # domains the ground truth defines
 ALL_DOMAINS: tuple[str, ...] = (*DOMAINS, *LABEL_DOMAINS)
 
 
@@ -88,7 +88,7 @@ def gather_points(seq, pred_dir: str | Path, frames: list[int] | None = None,
         parts["frame"].append(np.full(int(keep.sum()), i, dtype=np.int32))
         for name in DOMAINS:
             parts[name].append(masks[name][n][keep])
-        parts["moving"].append(is_moving_raw(raw)[keep])
+        parts[MOVING_DOMAIN].append(is_moving_raw(raw)[keep])
     cat = {k: np.concatenate(v) for k, v in parts.items()}
     return EvaluatedPoints(cat["gt"], cat["pred"], cat["conf"], cat["frame"],
                            {name: cat[name] for name in ALL_DOMAINS}, frames)

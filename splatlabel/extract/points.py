@@ -364,8 +364,8 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
         # what the 4D model tracks as moving keeps its class: static geometry cannot know it
         taken = completion.apply(index, confidence, np.asarray(view_labels),
                                  config.completion.confidence_scale,
-                                 keep=moving_keeps(moving, shape_evidence, config.completion,
-                                                   index != completion.labels)
+                                 keep=moving_keeps(moving, index, completion, shape_evidence,
+                                                   config.completion)
                                  if keeps_moving else None)
         if keep:
             probs = probs.copy() if probs is gaussian else probs
@@ -381,14 +381,14 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
                        moving if keep else None)
 
 
-def moving_keeps(moving: np.ndarray, evidence: ShapeEvidence | None, cfg: CompletionConfig,
-                 disagree: np.ndarray) -> np.ndarray:
+def moving_keeps(moving: np.ndarray, gaussian_class: np.ndarray, completion: Completion,
+                 evidence: ShapeEvidence | None, cfg: CompletionConfig) -> np.ndarray:
     """bool [N]: the points whose vote is more than `cfg.moving_share_max` from moving Gaussians
-    (moving [N], the shares), whose Gaussians' class differs from the completion's (disagree
-    [N]; where both agree the completion's confidence ranks the point) and, where the shape
-    evidence gives heights, that stand at least `cfg.moving_min_height_m` above the ground:
-    they keep the Gaussians' class and confidence."""
-    keeps = (moving > cfg.moving_share_max) & disagree
+    (moving [N], the shares), whose Gaussians' class (gaussian_class [N]; only unseen points
+    matter) differs from the completion's (where both agree the completion's confidence ranks
+    the point) and, where the shape evidence gives heights, that stand at least
+    `cfg.moving_min_height_m` above the ground: they keep the Gaussians' class and confidence."""
+    keeps = (moving > cfg.moving_share_max) & (gaussian_class != completion.labels)
     if evidence is not None:
         keeps &= evidence.height >= cfg.moving_min_height_m
     return keeps

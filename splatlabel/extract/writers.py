@@ -31,6 +31,8 @@ from splatlabel.errors import DataError
 from splatlabel.eval.predictions import write_point_predictions, write_voxel_prediction
 
 PARQUET_DIR = "parquet"
+GAUSSIAN_PROBS_COLUMN = "gaussian_probs"  # the Gaussians' own vote in the point tables
+MOVING_SHARE_COLUMN = "moving_share"  # the motion guard's vote share in the point tables
 CM_PER_M = 100
 
 
@@ -52,12 +54,12 @@ def write_points(out_dir: str | Path, frame_id: str, raw: np.ndarray, confidence
         return
     columns = {"label": pa.array(np.asarray(raw, np.uint32)),
                "confidence": pa.array(np.asarray(confidence, np.float32))}
-    for name, values in (("probs", probs), ("gaussian_probs", gaussian_probs)):
+    for name, values in (("probs", probs), (GAUSSIAN_PROBS_COLUMN, gaussian_probs)):
         if values is not None:
             flat = pa.array(np.asarray(values, np.float32).reshape(-1))
             columns[name] = pa.FixedSizeListArray.from_arrays(flat, values.shape[1])
     if moving_share is not None:
-        columns["moving_share"] = pa.array(np.asarray(moving_share, np.float32))
+        columns[MOVING_SHARE_COLUMN] = pa.array(np.asarray(moving_share, np.float32))
     _write_table(Path(out_dir) / PARQUET_DIR / "points" / f"{frame_id}.parquet", pa.table(columns))
 
 

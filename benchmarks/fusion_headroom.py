@@ -5,8 +5,9 @@
 DIR is a `benchmarks/quality.py --suite kitti-real` run (its stores keep the per-point
 distributions). Both experts of the fusion read the same 2D model: the Gaussians' k-NN vote and
 the views' per-voxel posterior (`splatlabel.extract.fusion`). On the evaluator's camera domain,
-before the shape checks (points no view saw there keep the completion's class), per sequence and
-SplatLabel seed, the camera-domain mIoU-19 of:
+before the shape checks (points no view saw there keep the pipeline's class: the Gaussians' where
+a camera framed them, else the completion's; the same in every row), per sequence and SplatLabel
+seed, the camera-domain mIoU-19 of:
 
 * the views alone, the Gaussians alone, and their product at the pipeline's weight;
 * a gate fitted leave-one-sequence-out: each class scores a · log p_g + b · log p_v + bias, with
@@ -53,7 +54,8 @@ class SeenPoints:
     """One run's camera-domain points, with what each rule needs."""
 
     gt: np.ndarray  # int64 [M] ground truth (class-set indices)
-    base: np.ndarray  # int64 [M] the views' class where seen, else the completion's
+    base: np.ndarray  # int64 [M] the views' class where seen, else the pipeline's (as the job
+    # labels the points no view saw)
     seen: np.ndarray  # bool [M] a view saw the point
     log_gaussian: np.ndarray  # float32 [S, K] log of the Gaussians' vote on the seen points
     log_views: np.ndarray  # float32 [S, K] log of the views' distribution there

@@ -10,18 +10,21 @@ are chosen on real data:
   takes the argmax of p_g^w · p_v^(1-w) of the Gaussians' vote and the views' posterior, with
   the fused maximum as its confidence;
 * the completion's ``confidence_scale``: a point no view saw takes the geometric classifier's
-  class with confidence ``scale x probability``, which decides where it ranks among the others;
+  class with confidence ``scale x probability`` (or, where a camera framed it, the Gaussians'
+  class at ``scale x`` their vote's top probability), which decides where it ranks among the
+  others;
 * the shape checks' thresholds (`splatlabel.extract.shapes`): the column share that makes a
   vegetation point a trunk, the height a vehicle cluster must reach, and the confidence scale
   of the points they relabel.
 
 All are re-applied exactly from the run's files: the Gaussians' vote (``gaussian_probs`` of the
 Parquet point tables), the views' top classes, the completion and the shape evidence (the
-store's ``views`` unit, with the motion guard's ``moving_share`` where the tables have it),
-on every point of each labelled frame (a vehicle cluster holds points without ground truth
-too); at the pipeline's defaults the rebuilt labels equal the written ones (checked, the count
-of points that differ is printed; with the motion guard on, a few guarded points the shape
-checks relabelled may differ: their pre-check confidence is not stored). For each sequence
+store's ``views`` unit, with the motion guard's ``moving_share`` where the tables have it and
+the views' framing flags where the unit has them), on every point of each labelled frame (a
+vehicle cluster holds points without ground truth too); at the pipeline's defaults the rebuilt
+labels equal the written ones (checked, the count of points that differ is printed; with the
+motion guard on, a few guarded points the shape checks relabelled may differ: their pre-check
+confidence is not stored). For each sequence
 held out in turn, the (w, scale) pair with the lowest AUGRC(all), averaged over SplatLabel's
 seeds and the other sequences, is chosen with the checks at their defaults, then the checks'
 thresholds at that pair the same way, and every run is scored on the held-out sequence at the
@@ -54,6 +57,7 @@ from pipeline.files import (
     SHAPE_COLUMN_FILE,
     SHAPE_HEIGHT_FILE,
     VIEW_CLASSES_FILE,
+    VIEW_FRAMED_FILE,
     VIEW_PROBS_FILE,
 )
 from pipeline.frame_arrays import (
@@ -62,6 +66,7 @@ from pipeline.frame_arrays import (
     COMPLETION_PROBABILITY,
     SHAPE_COLUMN,
     SHAPE_HEIGHT,
+    VIEW_FRAMED,
     read_frame_arrays,
     view_top_arrays,
 )
@@ -76,7 +81,7 @@ from splatlabel.eval.verdicts import HYBRID  # folder and run name of the no-Gau
 from splatlabel.extract.completion import BELOW_ONE, Completion, CompletionConfig
 from splatlabel.extract.config import DEFAULT as DEFAULT_EXTRACT
 from splatlabel.extract.fusion import fuse
-from splatlabel.extract.points import moving_keeps
+from splatlabel.extract.points import gaussian_keeps, rank_hidden
 from splatlabel.extract.shapes import ShapeEvidence, ShapeFindings, apply_shapes, find_shapes
 from splatlabel.extract.views import ViewPosterior
 from splatlabel.extract.writers import GAUSSIAN_PROBS_COLUMN, MOVING_SHARE_COLUMN, PARQUET_DIR
@@ -146,15 +151,20 @@ class FrameInputs:
 
     def before_shapes(self, weight: float, scale: float) -> tuple[np.ndarray, np.ndarray]:
         """(class, confidence) [N] from the fusion at `weight` and the completion at `scale`;
-        points that neither labels keep the written values."""
+        points that neither labels keep the Gaussians' class (their vote's argmax, as the job
+        gave it before the shape checks) and the written confidence, but the hidden ones, which
+        rank at `scale` x the vote's top probability (as the job ranked them)."""
         index, confidence = self.written[0].copy(), self.written[1].copy()
+        voted = ~np.all(self.gaussian == 0, axis=1)  # no informed Gaussian: nothing was voted
+        index[voted] = self.gaussian[voted].argmax(axis=1)
         seen = self.posterior.classes[:, 0] >= 0
         index[seen], confidence[seen] = self.fused_labels(weight)
-        # the job compared the Gaussians' class of an unseen point with the completion's
-        keep = None if self.moving is None else moving_keeps(
-            self.moving, self.gaussian.argmax(axis=1), self.completion, self.evidence,
-            self.guard)
+        # the unseen points where the job kept the Gaussians' class, by the run's settings
+        keep = gaussian_keeps(self.gaussian, self.moving, self.completion, self.posterior,
+                              self.evidence, self.guard)
         self.completion.apply(index, confidence, self.posterior.labels, scale, keep)
+        rank_hidden(confidence, self.gaussian, self.posterior,
+                    replace(self.guard, confidence_scale=scale))
         return index, confidence
 
     def labels(self, weight: float, scale: float,
@@ -240,6 +250,10 @@ def store_frames(store: Path, seq, frames: list[int]) -> list[FrameInputs]:
                                       COMPLETION_ALTERNATIVE),
                                      ("height", SHAPE_HEIGHT_FILE, SHAPE_HEIGHT),
                                      ("column", SHAPE_COLUMN_FILE, SHAPE_COLUMN))}
+    # a unit written before the views recorded their framing holds no flags: none is hidden
+    framed = (read_frame_arrays(unit / VIEW_FRAMED_FILE, str(unit / VIEW_FRAMED_FILE),
+                                VIEW_FRAMED, lengths)
+              if (unit / VIEW_FRAMED_FILE).is_file() else None)
     pred_dir = store / "sequences" / seq.path.name
     tables = pred_dir / PARQUET_DIR / "points"
     guard = build_job(read_config_file(
@@ -258,7 +272,8 @@ def store_frames(store: Path, seq, frames: list[int]) -> list[FrameInputs]:
             np.asarray(seq.scan(i))[:, :3], raw_to_index(seq.semantic(i)) >= 0,
             gaussian.reshape(lengths[i], -1),
             ViewPosterior(read["classes"][i].astype(np.int64),
-                          read["probs"][i].astype(np.float32)),
+                          read["probs"][i].astype(np.float32),
+                          None if framed is None else framed[i].astype(bool)),
             Completion(read["geometry"][i], read["probability"][i].astype(np.float32),
                        read["alternative"][i]),
             ShapeEvidence(read["height"][i].astype(np.float32),

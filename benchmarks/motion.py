@@ -18,13 +18,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from splatlabel.classes import RAW_NAMES
+from splatlabel.classes import MOVING_TO_STATIC, RAW_NAMES, is_moving_raw
 from splatlabel.data import open_sequence
 from splatlabel.eval.tables import markdown_table
 from splatlabel.extract.carry import sweep_returns
 from splatlabel.train.motion import MotionInitConfig, find_moving, frame_step
-
-MOVING_RAW = tuple(k for k in sorted(RAW_NAMES) if k >= 252)  # raw "moving-*" ids
 
 
 def chunk_lidar(seq, start: int, frames: int, stride: int):
@@ -45,7 +43,7 @@ def chunk_lidar(seq, start: int, frames: int, stride: int):
 def class_rows(found: np.ndarray, raw: np.ndarray, instance: np.ndarray) -> list[list[str]]:
     """Per moving raw class present: points, share found, instances at least half found."""
     rows = []
-    for cls in MOVING_RAW:
+    for cls in sorted(MOVING_TO_STATIC):
         of_class = raw == cls
         if not of_class.any():
             continue
@@ -79,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown_table(["moving class", "points", "found", "instances ≥ half found"],
                          class_rows(found, raw, instance)))
     speeds = sorted(float(np.linalg.norm(t.path[0, :2])) * frame_step(times) for t in tracks)
-    static = int((found & ~np.isin(raw, MOVING_RAW)).sum())
+    static = int((found & ~is_moving_raw(raw)).sum())
     print(f"\nstatic points taken: {static}; tracks: {len(tracks)}, speeds (m/frame): "
           + ", ".join(f"{v:.2f}" for v in speeds) + f"; find_moving {seconds:.1f} s "
           f"({len(points)} points, {len(sweeps)} sweeps)")

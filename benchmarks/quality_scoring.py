@@ -13,10 +13,10 @@ from pathlib import Path
 
 from quality_runs import LabellerRun, SceneResult, run_python
 
+from splatlabel.eval.domains import DOMAINS
 from splatlabel.eval.points import MOVING_DOMAIN
 
 RECALLS = ("65.3", "47.32")  # recall levels of the tables (LeAP, UniLiPs), as the eval JSON keys
-DOMAINS = ("all", "camera", "unoccluded", "own_view")  # spatial domains of the AUGRC columns
 MOVING_MIOU = "mIoU moving"  # mIoU over the classes present among the moving points
 MOVING_RIGHT = "% right moving"  # share of the moving points labelled right
 

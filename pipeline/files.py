@@ -29,6 +29,8 @@ COMPLETION_ALTERNATIVE_FILE = "completion_alternative.npz"  # views, with shape 
 VIEW_CLASSES_FILE = "view_top_classes.npz"  # views, with fusion on: per frame each point's
 VIEW_PROBS_FILE = "view_top_probs.npz"  # top classes of the views' posterior, and their
 # probabilities ([N, top_k]; splatlabel.extract.view_posteriors)
+VIEW_FRAMED_FILE = "view_framed.npz"  # views, with fusion on: per frame 1 where some view's image
+# held the point, seen or hidden (ViewPosterior.framed)
 SHAPE_HEIGHT_FILE = "shape_height.npz"  # views, with shape checks on: per frame each point's
 SHAPE_COLUMN_FILE = "shape_column.npz"  # height above the ground and its column share
 # (splatlabel.extract.shapes.ShapeEvidence)

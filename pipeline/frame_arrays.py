@@ -46,6 +46,7 @@ COMPLETION_PROBABILITY = FrameArrays(np.float16, "completion probabilities",
                                      "completion-probability", PER_POINT)
 COMPLETION_ALTERNATIVE = FrameArrays(np.int16, "completion alternatives",
                                      "completion-alternative", PER_POINT)
+VIEW_FRAMED = FrameArrays(np.uint8, "view framing flags", "view-framed", PER_POINT)
 SHAPE_HEIGHT = FrameArrays(np.float16, "heights above the ground", "shape-height", PER_POINT)
 SHAPE_COLUMN = FrameArrays(np.float16, "column shares", "shape-column", PER_POINT)
 

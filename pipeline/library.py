@@ -29,6 +29,7 @@ from .files import (
     SHAPE_HEIGHT_FILE,
     TRANSIENTS_FILE,
     VIEW_CLASSES_FILE,
+    VIEW_FRAMED_FILE,
     VIEW_PROBS_FILE,
     VIEWS_FILE,
 )
@@ -39,6 +40,7 @@ from .frame_arrays import (
     SHAPE_COLUMN,
     SHAPE_HEIGHT,
     TRANSIENT_COUNTS,
+    VIEW_FRAMED,
     view_top_arrays,
     write_frame_arrays,
     write_view_labels,
@@ -174,6 +176,8 @@ def views_stage(ctx: StageContext, inputs: StageInputs) -> StageMeta:
                            {i: p.classes for i, p in posteriors.items()}, classes_kind)
         write_frame_arrays(unit_output(ctx, "views", VIEW_PROBS_FILE),
                            {i: p.probs for i, p in posteriors.items()}, probs_kind)
+        write_frame_arrays(unit_output(ctx, "views", VIEW_FRAMED_FILE),
+                           {i: p.framed for i, p in posteriors.items()}, VIEW_FRAMED)
     seen = sum(int(np.count_nonzero(v >= 0)) for v in labels.values())
     total = sum(v.size for v in labels.values())
     meta = {"frames": len(frames), "seen_fraction": seen / total if total else 0.0}

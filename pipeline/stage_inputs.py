@@ -26,6 +26,7 @@ from .files import (
     SHAPE_HEIGHT_FILE,
     TRANSIENTS_FILE,
     VIEW_CLASSES_FILE,
+    VIEW_FRAMED_FILE,
     VIEW_PROBS_FILE,
     VIEWS_FILE,
 )
@@ -36,6 +37,7 @@ from .frame_arrays import (
     SHAPE_COLUMN,
     SHAPE_HEIGHT,
     TRANSIENT_COUNTS,
+    VIEW_FRAMED,
     FrameArrays,
     read_frame_arrays,
     read_view_labels,
@@ -174,8 +176,12 @@ def with_view_posteriors(ctx: StageContext, manifest: Manifest,
     classes_kind, probs_kind = view_top_arrays(extract_config(ctx).fusion.top_k)
     classes, probs = unit_frame_arrays(ctx, manifest, jobs, ((VIEW_CLASSES_FILE, classes_kind),
                                                              (VIEW_PROBS_FILE, probs_kind)))
+    # a unit written before the views recorded their framing holds no flags: none is hidden
+    framed = (unit_frame_arrays(ctx, manifest, jobs, ((VIEW_FRAMED_FILE, VIEW_FRAMED),))[0]
+              if any(r.endswith(VIEW_FRAMED_FILE) for r in manifest.files) else None)
     return [dataclasses.replace(job, view_posterior=ViewPosterior(
-        classes[job.index].astype(np.int64), probs[job.index].astype(np.float32)))
+        classes[job.index].astype(np.int64), probs[job.index].astype(np.float32),
+        None if framed is None else framed[job.index].astype(bool)))
         for job in jobs]
 
 

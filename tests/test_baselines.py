@@ -82,6 +82,8 @@ def test_voting_posterior_is_normalised_product_and_occlusion_blocks_votes():
     for probs in (_probs(0, 0), _probs(1, 0)):  # the wall is right of centre: class 0 twice
         add_view_votes(vmap, SoftView(_camera(), probs), world_to_cam, depth, cfg)
     np.testing.assert_array_equal(vmap.views[vmap.point_voxel[0]], [2, 0, 0])
+    # the hidden voxel lay inside both images, the one to the side inside none
+    np.testing.assert_array_equal(vmap.framed[vmap.point_voxel[0]], [2, 2, 0])
     index, conf = voxel_posterior(vmap, cfg)
     voxel = vmap.point_voxel[0]
     assert index[voxel[0]] == 0

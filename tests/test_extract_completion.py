@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from splatlabel.errors import ConfigError
 from splatlabel.extract.completion import (
     Completion,
     CompletionConfig,
@@ -16,9 +17,10 @@ from splatlabel.extract.completion import (
     voxel_labels,
     voxelise,
 )
-from splatlabel.extract.config import DEFAULT
+from splatlabel.extract.config import DEFAULT, ExtractConfig
 from splatlabel.extract.points import label_points, label_scan, moving_keeps
 from splatlabel.extract.shapes import ShapeEvidence
+from splatlabel.extract.views import ViewPosterior
 from splatlabel.model.state import GaussianFrameState
 
 GROUND, WALL = 8, 12  # class indices of road and building
@@ -145,15 +147,25 @@ def test_the_ground_beside_a_mover_takes_the_completion_and_the_share_is_kept():
                         shape_evidence=evidence)
     assert labels.raw.tolist() == [40, 10]  # the road at the car's foot does not move
     np.testing.assert_allclose(labels.moving_share, [1.0, 1.0])
-    cars = np.array([car, car])
+    cars = votes([car, car], 0.9)
     assert moving_keeps(labels.moving_share, cars, completion, evidence,
                         on.completion).tolist() == [False, True]
     # without heights (the shape checks off: no evidence) the share alone decides
     assert moving_keeps(labels.moving_share, cars, completion, None,
                         on.completion).tolist() == [True, True]
     # where the completion names the Gaussians' class, it keeps the point (and its confidence)
-    assert moving_keeps(labels.moving_share, np.array([car, GROUND]), completion, evidence,
+    assert moving_keeps(labels.moving_share, votes([car, GROUND], 0.9), completion, evidence,
                         on.completion).tolist() == [False, False]
+    # a vote without a majority class is no surer than the geometry
+    assert moving_keeps(labels.moving_share, votes([car, car], 0.4), completion, None,
+                        on.completion).tolist() == [False, False]
+
+
+def votes(classes: list[int], top: float, k: int = 19) -> np.ndarray:
+    """float32 [N, k]: Gaussian votes giving `top` to each point's class, the rest spread."""
+    out = np.full((len(classes), k), (1 - top) / (k - 1), np.float32)
+    out[np.arange(len(classes)), classes] = top
+    return out
 
 
 def test_label_points_uses_the_completion_where_no_view_looked():
@@ -171,3 +183,37 @@ def test_label_points_uses_the_completion_where_no_view_looked():
     raw_off, _, _ = label_points(state, points, np.eye(4), off, view_labels=views,
                                  completion=completion)
     assert raw_off.tolist() == [40, 40]
+
+
+@pytest.mark.parametrize("field, value", [("moving_share_max", 1.5), ("moving_min_vote", -0.1)])
+def test_motion_guard_settings_outside_zero_one_are_refused(field, value):
+    with pytest.raises(ConfigError, match=field):
+        ExtractConfig(completion=replace(DEFAULT.completion, **{field: value}))
+
+
+def test_a_point_a_camera_framed_but_no_view_saw_keeps_the_gaussians_class():
+    state = one_gaussian(GROUND, 0.0)
+    points = np.array([[0.1, 0, 0], [0.2, 0, 0], [0.3, 0, 0]], np.float32)
+    completion = Completion(np.full(3, WALL, np.int16), np.full(3, 0.8, np.float32))
+    # the first point was seen, the second framed but hidden, the third outside every image
+    posterior = ViewPosterior(np.array([[GROUND], [-1], [-1]]),
+                              np.array([[0.9], [0.0], [0.0]], np.float32),
+                              np.array([True, True, False]))
+    assert posterior.hidden.tolist() == [False, True, False]
+    on = replace(DEFAULT, completion=replace(DEFAULT.completion, enabled=True))
+    raw, conf, _ = label_points(state, points, np.eye(4), on, completion=completion,
+                                view_posterior=posterior)
+    assert raw.tolist() == [40, 40, 50]  # the hidden point keeps the Gaussians' road
+    scale = on.completion.confidence_scale
+    assert conf[2] == pytest.approx(0.8 * scale)
+    # ranked as a completed point: the scale times the vote's top probability
+    assert conf[1] == pytest.approx(scale * state.sem_probs[0].max())
+    off = replace(on, completion=replace(on.completion, hidden_keeps_gaussians=False))
+    raw, _, _ = label_points(state, points, np.eye(4), off, completion=completion,
+                             view_posterior=posterior)
+    assert raw.tolist() == [40, 50, 50]
+    unrecorded = ViewPosterior(posterior.classes, posterior.probs)  # a store without the flags
+    assert not unrecorded.hidden.any()
+    raw, _, _ = label_points(state, points, np.eye(4), on, completion=completion,
+                             view_posterior=unrecorded)
+    assert raw.tolist() == [40, 50, 50]

@@ -96,7 +96,7 @@ def test_the_voxels_top_classes_start_with_the_posteriors_label_and_confidence()
     evidence = np.log(rng.dirichlet(np.ones(NUM_CLASSES), size=6)).astype(np.float32) * 3
     views = np.array([3, 1, 0, 2, 5, 1], np.int32)
     vmap = VoxelMap(np.arange(6), np.zeros((6, 3)), evidence, views, {}, np.zeros((0, 3)),
-                    np.zeros(0, np.int64))
+                    np.zeros(0, np.int64), views)
     cfg = VotingConfig()
     index, conf = voxel_posterior(vmap, cfg)
     classes, probs = voxel_top_classes(vmap, cfg, 3)

@@ -69,6 +69,16 @@ def test_a_completed_point_the_gaussians_move_keeps_their_class():
     assert pred.tolist() == [ROAD, VEGETATION, CAR]
 
 
+def test_a_hidden_point_keeps_the_gaussians_class_at_the_refitted_scale():
+    frame = frame_with_one_seen_point()
+    posterior = frame.posterior
+    frame.posterior = loso.ViewPosterior(posterior.classes, posterior.probs,
+                                         np.array([True, True, False]))  # a camera framed it
+    pred, confidence = scored(frame).labels(0.3, 0.8)
+    assert pred.tolist() == [ROAD, CAR, CAR]  # the Gaussians' car, not the completion's tree
+    assert confidence[1] == pytest.approx(0.8 * 0.6)  # the scale x their vote's maximum
+
+
 def test_labels_refit_the_shape_checks_thresholds():
     run = scored(frame_with_one_seen_point(column_share=0.5))
     pred, confidence = run.labels(0.3, 0.8, (0.45, 1.1, 0.3))

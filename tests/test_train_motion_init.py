@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import torch
 
+from splatlabel.classes import is_moving_raw
 from splatlabel.data.kitti import open_sequence
 from splatlabel.model import temporal
 from splatlabel.model.params import ModelConfig
@@ -33,7 +34,7 @@ from splatlabel.train.motion import (
 )
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from motion import MOVING_RAW, chunk_lidar  # noqa: E402  (benchmarks/motion.py)
+from motion import chunk_lidar  # noqa: E402  (benchmarks/motion.py)
 
 FRAMES = 16
 FRAME_DT_S = 0.1  # seconds between sweeps
@@ -206,7 +207,7 @@ def test_real_sweeps_give_tracks_on_moving_points_only(kitti_mini):
     # static objects are seen through as the car drives by; their clusters' centroids drift, but
     # aligned they stand still, and are dropped (before that check: 2 more tracks, 13 % precision).
     points, frame, raw, _, sweeps, poses, times = chunk_lidar(open_sequence(kitti_mini), 0, 10, 2)
-    moving = np.isin(raw, MOVING_RAW)
+    moving = is_moving_raw(raw)
     tracks, members = find_moving(points, frame, sweeps, poses, times, CONFIG)
     assert len(tracks) == 1
     assert moving[members[0]].mean() > 0.95  # measured: 0.99

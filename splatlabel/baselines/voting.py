@@ -72,6 +72,7 @@ class VoxelMap:
     point_voxel: dict[int, np.ndarray]  # frame position -> int64 [N_i] voxel of each point
     points: np.ndarray  # float32 [P, 3] every accumulated point in world coordinates
     voxel_of_point: np.ndarray  # int64 [P] voxel of each accumulated point
+    framed: np.ndarray  # int32 [V] views whose image holds the voxel, seen or hidden
 
 
 def voxel_keys(points_world: np.ndarray, voxel_size: float) -> np.ndarray:
@@ -98,7 +99,8 @@ def build_voxel_map(seq, frames: list[int], num_classes: int, cfg: VotingConfig)
     point_voxel = dict(zip(frames, np.split(inverse.astype(np.int64), splits), strict=True))
     return VoxelMap(unique, centers, np.zeros((unique.size, num_classes), dtype=np.float32),
                     np.zeros(unique.size, dtype=np.int32), point_voxel,
-                    everything.astype(np.float32), inverse.astype(np.int64))
+                    everything.astype(np.float32), inverse.astype(np.int64),
+                    np.zeros(unique.size, dtype=np.int32))
 
 
 def add_view_votes(vmap: VoxelMap, view, world_to_cam: np.ndarray, depth: np.ndarray,
@@ -115,6 +117,7 @@ def add_view_votes(vmap: VoxelMap, view, world_to_cam: np.ndarray, depth: np.nda
     uv = (cam[near] @ view.camera.K.T)[:, :2] / z[:, None]
     inside = view.camera.in_image(uv, z, cfg.min_depth_m)
     near, uv, z = near[inside], uv[inside], z[inside]
+    vmap.framed[near] += 1
     col, row = view.camera.pixel_of(uv).T
     seen = depth[row, col]
     visible = z <= seen + cfg.occlusion_margin_m

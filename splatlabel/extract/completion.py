@@ -19,9 +19,13 @@ prediction. Per voxel (:func:`voxel_features`), at the mean of its returns:
   ``cloud_stride``-th return): linearity, planarity and scattering from the covariance's
   eigenvalues, the verticality of the normal, the spread, the neighbour count and the height span.
 
+A point that a camera of the chunk framed but no view saw unoccluded (`hidden_keeps_gaussians`)
+keeps the Gaussians' class too: near it they were fitted to those images.
+
 With the motion guard on (`moving_share_max` below 1; off by default), a point whose Gaussians
 the 4D model moves (more than that share of its vote), that stands `moving_min_height_m` above
-the ground and that they give another class keeps their class
+the ground and that they give another class by a vote of at least `moving_min_vote` keeps their
+class
 (:func:`splatlabel.extract.points.moving_keeps`): a static classifier of geometry cannot tell a
 passing car from the building behind it, and the road beside the car does not move.
 
@@ -87,6 +91,13 @@ class CompletionConfig:
     moving_min_height_m: float = 0.2
     """Metres above the local ground a point must stand to keep the moving Gaussians' class: the
     ground under and beside a moving actor does not move (needs the shape evidence's heights)."""
+    hidden_keeps_gaussians: bool = True
+    """A point some camera's image held but no view saw (hidden behind nearer returns) keeps the
+    Gaussians' class, confidence `confidence_scale` x their vote's top probability: they were
+    fitted to those images around it, the geometry only to seen points."""
+    moving_min_vote: float = 0.5
+    """Least top probability of the Gaussians' vote for a moving point to keep its class: a vote
+    without a majority class is no surer than the geometry's."""
 
 
 def cell_keys(xy: np.ndarray, cell: float, offset: tuple[int, int] = (0, 0)) -> np.ndarray:

@@ -264,6 +264,9 @@ def validate_completion(done: CompletionConfig, where: str) -> None:
             "must lie in [0, 100]", done.ground_percentile)
     require(0 < done.confidence_scale <= 1, where, "confidence_scale", "must lie in (0, 1]",
             done.confidence_scale)
+    for name in ("moving_share_max", "moving_min_vote"):
+        require(0 <= getattr(done, name) <= 1, where, name, "must lie in [0, 1]",
+                getattr(done, name))
 
 
 def validate_fusion(fusion: ViewFusionConfig, where: str) -> None:

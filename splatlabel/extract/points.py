@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from splatlabel.classes import index_to_raw
-from splatlabel.extract.completion import Completion, CompletionConfig
+from splatlabel.extract.completion import BELOW_ONE, Completion, CompletionConfig
 from splatlabel.extract.config import DEFAULT, ExtractConfig, PointLabelConfig, ViewCheckConfig
 from splatlabel.extract.fusion import fuse_seen
 from splatlabel.extract.gaussians import check_scan, transform_points
@@ -328,8 +328,8 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
     taken from `view_posterior` when None);
     completion: the geometry's classes of the points (`splatlabel.extract.completion`), taken
     where view_labels says no view saw the point, when `config.completion.enabled`, except
-    where the point stands above the ground and more than `completion.moving_share_max` of its
-    vote comes from moving Gaussians (:func:`moving_keeps`);
+    where the Gaussians keep their class (:func:`gaussian_keeps`: a camera framed the point,
+    or with the motion guard on the 4D model moves it);
     view_posterior: the views' top classes of each point, fused with the Gaussians' vote where
     a view saw it when `config.fusion.enabled` (`splatlabel.extract.fusion`);
     shape_evidence: the chunk geometry at each point, for the shape checks when
@@ -361,12 +361,12 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
                                       view_posterior.probs, config.fusion)
     index = np.argmax(probs, axis=1)
     if completes:
-        # what the 4D model tracks as moving keeps its class: static geometry cannot know it
         taken = completion.apply(index, confidence, np.asarray(view_labels),
                                  config.completion.confidence_scale,
-                                 keep=moving_keeps(moving, index, completion, shape_evidence,
-                                                   config.completion)
-                                 if keeps_moving else None)
+                                 keep=gaussian_keeps(gaussian, moving, completion,
+                                                     view_posterior, shape_evidence,
+                                                     config.completion))
+        rank_hidden(confidence, gaussian, view_posterior, config.completion)
         if keep:
             probs = probs.copy() if probs is gaussian else probs
             probs[taken] = one_hot_rows(index[taken], completion.probability[taken],
@@ -381,14 +381,44 @@ def label_scan(state: GaussianFrameState, points_lidar: np.ndarray, pose: np.nda
                        moving if keep else None)
 
 
-def moving_keeps(moving: np.ndarray, gaussian_class: np.ndarray, completion: Completion,
+def gaussian_keeps(vote: np.ndarray, moving: np.ndarray | None, completion: Completion,
+                   view_posterior: ViewPosterior | None, evidence: ShapeEvidence | None,
+                   cfg: CompletionConfig) -> np.ndarray | None:
+    """bool [N] or None (none): the unseen points that keep the Gaussians' class instead of the
+    completion's: those a camera framed but no view saw (`cfg.hidden_keeps_gaussians`; near
+    them the Gaussians were fitted to those images) and, with the motion guard on (moving [N]
+    the shares), what the 4D model moves (:func:`moving_keeps`; static geometry cannot know
+    it). vote [N, K]: the Gaussians' vote."""
+    keeps = None
+    if cfg.hidden_keeps_gaussians and view_posterior is not None:
+        keeps = view_posterior.hidden
+    if moving is not None:
+        guarded = moving_keeps(moving, vote, completion, evidence, cfg)
+        keeps = guarded if keeps is None else keeps | guarded
+    return keeps
+
+
+def rank_hidden(confidence: np.ndarray, vote: np.ndarray, view_posterior: ViewPosterior | None,
+                cfg: CompletionConfig) -> None:
+    """In place on confidence [N]: the hidden points that keep the Gaussians' class (vote [N, K])
+    rank as the completed points do, at ``cfg.confidence_scale`` × the vote's top probability:
+    both are labels of points no view saw."""
+    if not cfg.hidden_keeps_gaussians or view_posterior is None:
+        return
+    hidden = view_posterior.hidden
+    confidence[hidden] = cfg.confidence_scale * np.minimum(vote[hidden].max(axis=1), BELOW_ONE)
+
+
+def moving_keeps(moving: np.ndarray, vote: np.ndarray, completion: Completion,
                  evidence: ShapeEvidence | None, cfg: CompletionConfig) -> np.ndarray:
     """bool [N]: the points whose vote is more than `cfg.moving_share_max` from moving Gaussians
-    (moving [N], the shares), whose Gaussians' class (gaussian_class [N]; only unseen points
-    matter) differs from the completion's (where both agree the completion's confidence ranks
-    the point) and, where the shape evidence gives heights, that stand at least
-    `cfg.moving_min_height_m` above the ground: they keep the Gaussians' class and confidence."""
-    keeps = (moving > cfg.moving_share_max) & (gaussian_class != completion.labels)
+    (moving [N], the shares), whose Gaussians' vote (vote [N, K]; only unseen points matter)
+    gives its top class at least `cfg.moving_min_vote` and another class than the completion's
+    (where both agree the completion's confidence ranks the point) and, where the shape evidence
+    gives heights, that stand at least `cfg.moving_min_height_m` above the ground: they keep the
+    Gaussians' class and confidence."""
+    keeps = ((moving > cfg.moving_share_max) & (vote.argmax(axis=1) != completion.labels)
+             & (vote.max(axis=1) >= cfg.moving_min_vote))
     if evidence is not None:
         keeps &= evidence.height >= cfg.moving_min_height_m
     return keeps

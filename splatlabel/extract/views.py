@@ -41,6 +41,8 @@ class ViewPosterior:
 
     classes: np.ndarray  # int64 [N, k] class indices, most probable first; -1 where unseen
     probs: np.ndarray  # float32 [N, k] their posterior probabilities; 0 where unseen
+    framed: np.ndarray | None = None  # bool [N] some view's image held the point, seen or
+    # hidden behind nearer returns; None: not recorded
 
     @property
     def labels(self) -> np.ndarray:
@@ -51,6 +53,13 @@ class ViewPosterior:
     def confidence(self) -> np.ndarray:
         """float32 [N] the posterior's maximum, NaN where no view saw the point."""
         return np.where(self.classes[:, 0] >= 0, self.probs[:, 0], np.nan).astype(np.float32)
+
+    @property
+    def hidden(self) -> np.ndarray:
+        """bool [N] the points some view's image held but none saw (all False unrecorded)."""
+        if self.framed is None:
+            return np.zeros(len(self.classes), dtype=bool)
+        return self.framed & (self.classes[:, 0] < 0)
 
 
 def voxel_top_classes(vmap: VoxelMap, cfg: VotingConfig, top_k: int
@@ -80,8 +89,8 @@ def view_posteriors(seq: Any, source: Any, window: Sequence[int], frames: Sequen
     vmap = build_voxel_map(seq, window, source.num_classes, cfg)
     collect_votes(seq, source, vmap, window, cfg, cams)
     classes, probs = voxel_top_classes(vmap, cfg, top_k)
-    return {i: ViewPosterior(classes[vmap.point_voxel[i]], probs[vmap.point_voxel[i]])
-            for i in frames}
+    return {i: ViewPosterior(classes[vmap.point_voxel[i]], probs[vmap.point_voxel[i]],
+                             vmap.framed[vmap.point_voxel[i]] > 0) for i in frames}
 
 
 def view_votes(seq: Any, source: Any, window: Sequence[int], frames: Sequence[int],

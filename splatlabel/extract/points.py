@@ -389,13 +389,20 @@ def gaussian_keeps(vote: np.ndarray, moving: np.ndarray | None, completion: Comp
     them the Gaussians were fitted to those images) and, with the motion guard on (moving [N]
     the shares), what the 4D model moves (:func:`moving_keeps`; static geometry cannot know
     it). vote [N, K]: the Gaussians' vote."""
-    keeps = None
-    if cfg.hidden_keeps_gaussians and view_posterior is not None:
-        keeps = view_posterior.hidden
+    keeps = hidden_kept(view_posterior, cfg)
     if moving is not None:
         guarded = moving_keeps(moving, vote, completion, evidence, cfg)
         keeps = guarded if keeps is None else keeps | guarded
     return keeps
+
+
+def hidden_kept(view_posterior: ViewPosterior | None, cfg: CompletionConfig
+                ) -> np.ndarray | None:
+    """bool [N]: the points a camera framed but no view saw, where they keep the Gaussians'
+    class (`cfg.hidden_keeps_gaussians`); None where the rule is off or nothing was recorded."""
+    if not cfg.hidden_keeps_gaussians or view_posterior is None:
+        return None
+    return view_posterior.hidden
 
 
 def rank_hidden(confidence: np.ndarray, vote: np.ndarray, view_posterior: ViewPosterior | None,
@@ -403,10 +410,9 @@ def rank_hidden(confidence: np.ndarray, vote: np.ndarray, view_posterior: ViewPo
     """In place on confidence [N]: the hidden points that keep the Gaussians' class (vote [N, K])
     rank as the completed points do, at ``cfg.confidence_scale`` × the vote's top probability:
     both are labels of points no view saw."""
-    if not cfg.hidden_keeps_gaussians or view_posterior is None:
-        return
-    hidden = view_posterior.hidden
-    confidence[hidden] = cfg.confidence_scale * np.minimum(vote[hidden].max(axis=1), BELOW_ONE)
+    hidden = hidden_kept(view_posterior, cfg)
+    if hidden is not None:
+        confidence[hidden] = cfg.confidence_scale * np.minimum(vote[hidden].max(axis=1), BELOW_ONE)
 
 
 def moving_keeps(moving: np.ndarray, vote: np.ndarray, completion: Completion,

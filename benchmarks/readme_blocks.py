@@ -32,6 +32,7 @@ from quality_runs import LabellerRun
 from quality_scoring import MOVING_MIOU, MOVING_RIGHT, headline
 from segmenter_errors import headline_table as error_structure_table
 from suites import ABLATIONS, DEGRADE_RULE, SUITES, Suite
+from vote_density import json_markdown as density_tables
 
 from splatlabel.classes import SEMANTICKITTI19
 from splatlabel.eval.tables import markdown_table
@@ -465,6 +466,19 @@ def kitti_real_headroom(results: Path) -> str:
                       headroom_table(figures)])
 
 
+def kitti_real_density(results: Path) -> str:
+    """The vote's density floor chosen leave-one-sequence-out (results/kitti-real/density.json,
+    `benchmarks/vote_density.py`)."""
+    source = f"{KITTI_REAL}/density.json"
+    figures = json.loads((results / source).read_text())
+    runs = next(iter(next(iter(figures["figures"].values())).values()))
+    return "\n".join([json_source(source, " Every SplatLabel store re-extracted at each floor "
+                                           "and scored as written; means over "
+                                           f"{len(runs)} training seeds; each fold chooses by "
+                                           f"AUGRC(all) on the {len(figures['figures']) - 1} "
+                                           "other sequences."), "", density_tables(figures)])
+
+
 def segmenter_errors(results: Path) -> str:
     """The real segmenter's error structure beside the oracle presets', real and synthetic."""
     source = "segmenter-errors/errors.json"
@@ -630,7 +644,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "kitti-real-targets": kitti_real_targets, "kitti-real-sequences": kitti_real_sequences,
     "kitti-real-ablations": kitti_real_ablations, "kitti-real-breakdown": kitti_real_breakdown,
     "kitti-real-unseen": kitti_real_unseen, "kitti-real-loso": kitti_real_loso,
-    "kitti-real-headroom": kitti_real_headroom,
+    "kitti-real-headroom": kitti_real_headroom, "kitti-real-density": kitti_real_density,
     "standard-targets": standard_targets, "standard-scenes": standard_scenes,
     "standard-ablations": standard_ablations, "standard-seeds": standard_seeds,
     "kitti-mini": kitti_mini, "pictures": pictures, "segmenter": segmenter,

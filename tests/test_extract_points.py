@@ -92,6 +92,62 @@ def test_points_between_two_classes_are_less_confident():
     assert conf_between.min() >= DEFAULT.points.low_band  # still within the radius band
 
 
+def kerb_beside_a_road_gaussian():
+    """A flat, wide road Gaussian whose centre is 1 m from the point, in the point's plane, and
+    a small car Gaussian 0.6 m above it: nearer, but the point lies outside its ellipsoid."""
+    road = gaussian_set(np.array([[1.0, 0.0, 0.0]]), ROAD)
+    road = replace(road, scales=np.array([[2.0, 2.0, 0.01]], np.float32))
+    car = gaussian_set(np.array([[0.0, 0.0, 0.6]]), CAR, scale=0.1)
+    return concatenate_states(road, car), np.zeros((1, 3))
+
+
+def test_voters_weigh_their_density_at_the_point_not_their_centre_s_distance():
+    state, point = kerb_beside_a_road_gaussian()
+    raw, _, _ = label_points(state, point, np.eye(4), DEFAULT)
+    assert raw.tolist() == [ROAD_RAW]  # inside the road's ellipsoid, 9 sigma from the car's
+    inverse = replace(DEFAULT, points=replace(DEFAULT.points, density_min_scale=0.0))
+    assert label_points(state, point, np.eye(4), inverse)[0].tolist() == [CAR_RAW]
+
+
+def test_density_factors_follow_each_gaussian_s_rotated_axes():
+    from splatlabel.extract.gaussians import inverse_covariances, quat_to_rotmat
+    from splatlabel.extract.points import density_factors
+
+    rng = np.random.default_rng(3)
+    quats = rng.normal(size=(6, 4)).astype(np.float32)
+    state = replace(gaussian_set(rng.normal(size=(6, 3)), CAR), quats=quats,
+                    scales=rng.uniform(0.3, 2.0, size=(6, 3)).astype(np.float32))
+    points = rng.normal(size=(4, 3))
+    ids = np.tile(np.arange(6), (4, 1))
+    factors = density_factors(state, np.ones((4, 6)), ids, points, min_scale=0.2)
+    inverse = inverse_covariances(quat_to_rotmat(quats), state.scales)  # no scale below 0.2
+    offsets = points[:, None, :] - state.means[None].astype(np.float64)
+    squared = np.einsum("nki,kij,nkj->nk", offsets, inverse, offsets)
+    expected = np.exp(-0.5 * (squared - squared.min(axis=1, keepdims=True)))
+    np.testing.assert_allclose(factors, expected, rtol=1e-5, atol=1e-7)
+    with pytest.raises(ValueError, match="min_scale"):
+        density_factors(state, np.ones((4, 6)), ids, points, min_scale=0.0)
+
+
+def test_density_factors_are_relative_to_the_densest_voter_and_floor_thin_axes():
+    from splatlabel.extract.points import density_factors
+
+    state, point = kerb_beside_a_road_gaussian()
+    dist = np.array([[0.6, 1.0, np.inf]])
+    ids = np.array([[1, 0, 0]])
+    factors = density_factors(state, dist, ids, point, min_scale=0.2)
+    # road: (1 / 2)^2 = 0.25; car: its 0.1 m sigma floored at 0.2 m, (0.6 / 0.2)^2 = 9
+    np.testing.assert_allclose(factors, [[np.exp(-0.5 * (9 - 0.25)), 1.0, 0.0]], rtol=1e-5)
+    # a point 8 cm off the road's 1 cm thin axis, the car 0.52 m above it: floored at 0.2 m
+    # the road covers it (LiDAR noise), floored at 1 cm it is 8 sigma off and the car wins
+    lifted = np.array([[0.0, 0.0, 0.08]])
+    two = (np.array([[0.05, 1.0]]), np.array([[0, 1]]))
+    floored = density_factors(state, *two, lifted, min_scale=0.2)
+    assert floored[0, 0] == 1.0 and floored[0, 1] < 0.05
+    thin = density_factors(state, *two, lifted, min_scale=0.01)
+    assert thin[0, 1] == 1.0 and thin[0, 0] < floored[0, 0]
+
+
 def test_far_points_are_labelled_by_the_nearest_gaussian_in_the_lowest_band():
     state = two_blobs()
     points = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 5.0], [9.0, 0.0, 0.0], [40.0, 0.0, 0.0]])
@@ -369,6 +425,8 @@ def test_bad_scans_and_settings_are_refused_with_a_clear_error():
         ExtractConfig(points=PointLabelConfig(low_band=1.5))
     with pytest.raises(ConfigError, match="backend"):
         ExtractConfig(points=PointLabelConfig(backend="faiss"))
+    with pytest.raises(ConfigError, match="density_min_scale"):
+        ExtractConfig(points=PointLabelConfig(density_min_scale=-0.1))
     with pytest.raises(ConfigError, match="no_geometry_filter"):
         preset("nope")
     assert preset("no_geometry_filter").geometry_filter is False

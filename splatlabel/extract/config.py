@@ -45,7 +45,7 @@ class GeometryFilterConfig:
 
 @dataclass(frozen=True)
 class PointLabelConfig:
-    """Inverse-distance k-NN voting of alive Gaussians onto LiDAR points."""
+    """k-NN voting of alive Gaussians onto LiDAR points, weighted by density or inverse distance."""
 
     k: int = 8
     """Gaussians that vote for each point."""
@@ -64,6 +64,9 @@ class PointLabelConfig:
     """Fallback voters: static Gaussians at least this opaque."""
     distance_epsilon: float = 0.01
     """Metres added to distances so that a coincident voter is finite."""
+    density_min_scale: float = 0.2
+    """Metres; above 0 a voter weighs its Gaussian's density at the point (each axis's σ floored
+    here: LiDAR noise and surfels thinner than it), not 1 / (d + ε); 0: inverse distance."""
     backend: str = "scipy"
     """KD-tree: scipy (cKDTree) or open3d (core NearestNeighborSearch)."""
     workers: int = 2
@@ -73,8 +76,8 @@ class PointLabelConfig:
     keep_probs: bool = False
     """Also return / write the voted per-point distribution [N, K]."""
     informed_share: bool = True
-    """Confidence x the informed Gaussians' share of the vote weight among all usable ones: a
-    point whose nearest Gaussians no camera saw gets a low confidence."""
+    """Confidence x the informed Gaussians' share of the inverse-distance weight among all
+    usable ones: a point whose nearest Gaussians no camera saw gets a low confidence."""
     consensus: bool = True
     """Confidence x the vote weight of the voters whose own class wins."""
     static_mask_threshold: float = 0.5
@@ -91,6 +94,8 @@ class PointLabelConfig:
                 "must be >= 1", self.fallback_vertical_weight)
         require(0.0 < self.low_band < 1.0, where, "low_band", "must lie in (0, 1)",
                 self.low_band)
+        require(self.density_min_scale >= 0, where, "density_min_scale", "must be >= 0 m",
+                self.density_min_scale)
         require(self.backend in POINT_BACKENDS, where, "backend",
                 f"must be one of {POINT_BACKENDS}", self.backend)
 

@@ -1,9 +1,14 @@
-"""Point labels with confidence: inverse-distance k-NN voting of alive Gaussians (paper Sec. III-E).
+"""Point labels with confidence: k-NN voting of alive Gaussians (paper Sec. III-E).
 
 For a LiDAR point at time t, the Gaussians alive at t (existence above the threshold, after the
 geometry filter) at their time-t positions are indexed by a KD-tree; the k nearest within
-`radius` vote with weights o / (d + ε) over their soft semantic probabilities (o = the Gaussian's
-opacity at t, so faint floaters barely vote; `opacity_weighted=False` gives plain 1 / (d + ε)).
+`radius` vote over their soft semantic probabilities with weights o · ρ (o = the Gaussian's
+opacity at t, so faint floaters barely vote; `opacity_weighted=False` drops it). ρ is the
+Gaussian's density at the point, exp(−m²/2) of the Mahalanobis distance m with each axis's σ
+floored at `density_min_scale`. A Gaussian votes where its ellipsoid lies, as it rendered the
+images it was fitted to: a car's small Gaussians do not vote for the road half a metre below
+them, which a wide, flat road Gaussian whose centre is farther away covers. With
+`density_min_scale = 0`, ρ = 1 / (d + ε), the paper's inverse distance.
 The label is the argmax of the voted distribution p and its certainty is c = 1 − H(p) / log K
 (Shannon entropy, normalised; 1 = one class, 0 = uniform).
 
@@ -12,8 +17,8 @@ Confidence bands (what the evaluator ranks by):
 * a point with voters in the radius gets ``low_band + (1 − low_band) · c · a · s · v``, in
   [low_band, 1], where a is the consensus (`PointLabelConfig.consensus`, else a = 1): the vote
   weight of the voters whose own argmax is the winning class; s is the informed share
-  (`PointLabelConfig.informed_share`, else s = 1): the vote weight of informed Gaussians among
-  the k nearest usable ones, informed or not; and v is the 2D cross-check
+  (`PointLabelConfig.informed_share`, else s = 1): the inverse-distance weight of informed
+  Gaussians among the k nearest usable ones, informed or not; and v is the 2D cross-check
   (`ExtractConfig.view_check`, `splatlabel.extract.views`): 1 where the chunk's camera views,
   voting per voxel over its frames, name the same class, `disagree_factor` where they name
   another or never saw the point. Entropy alone ranks badly: it cannot see a split vote (a),
@@ -52,7 +57,7 @@ from splatlabel.classes import index_to_raw
 from splatlabel.extract.completion import BELOW_ONE, Completion, CompletionConfig
 from splatlabel.extract.config import DEFAULT, ExtractConfig, PointLabelConfig, ViewCheckConfig
 from splatlabel.extract.fusion import fuse_seen
-from splatlabel.extract.gaussians import check_scan, transform_points
+from splatlabel.extract.gaussians import check_scan, quat_to_rotmat, transform_points
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.knn import (
     KnnIndex,
@@ -68,6 +73,7 @@ from splatlabel.model.state import GaussianFrameState
 
 WHOLE_VOTE = 1.0  # the largest share of a point's vote any group of voters can hold
 ARGMAX_FLOOR = 0.5  # a probability this high is a row's argmax whatever the others hold
+DENSITY_BLOCK = 1 << 16  # points whose neighbours' densities are computed at once (memory)
 
 
 def normalised_certainty(probs: np.ndarray) -> np.ndarray:
@@ -80,25 +86,59 @@ def normalised_certainty(probs: np.ndarray) -> np.ndarray:
     return np.clip(1.0 - entropy / np.log(num_classes), 0.0, 1.0).astype(np.float32)
 
 
-def neighbour_weights(dist: np.ndarray, ids: np.ndarray, eps: float,
-                      voter_weights: np.ndarray | None = None) -> np.ndarray:
-    """float32 [N, k]: 1 / (d + eps) of each neighbour (dist, ids [N, k]; 0 where missing),
-    times voter_weights [M] of its row when given."""
+def density_factors(state: GaussianFrameState, dist: np.ndarray, ids: np.ndarray,
+                    points_world: np.ndarray, min_scale: float) -> np.ndarray:
+    """float32 [N, k]: each neighbour's Gaussian density at its point [N, 3], exp(−m²/2) of the
+    Mahalanobis distance m with every σ floored at `min_scale`, over the row's densest (a
+    ratio: votes are normalised per point, and absolute densities underflow); 0 where missing.
+
+    dist, ids: [N, k] as in :func:`vote` (ids are rows of `state`)."""
+    if min_scale <= 0:
+        raise ValueError(f"density_factors: min_scale must be > 0 m, got {min_scale}")
     found = np.isfinite(dist)
-    weights = np.where(found, 1.0 / (np.where(found, dist, 0.0) + eps), 0.0).astype(np.float32)
+    rows = np.where(found, ids, 0)
+    squared = np.full(dist.shape, np.inf)
+    for start in range(0, len(points_world), DENSITY_BLOCK):
+        block = slice(start, start + DENSITY_BLOCK)
+        near = rows[block]
+        offset = (np.asarray(points_world[block], dtype=np.float64)[:, None, :]
+                  - state.means[near].astype(np.float64))
+        rotation = quat_to_rotmat(state.quats[near.ravel()]).reshape(*near.shape, 3, 3)
+        local = np.einsum("nkji,nkj->nki", rotation, offset)  # Rᵀ · offset: the Gaussian's axes
+        sigma = np.maximum(state.scales[near].astype(np.float64), min_scale)
+        squared[block] = np.where(found[block], np.sum(np.square(local / sigma), axis=2), np.inf)
+    nearest = np.min(squared, axis=1, keepdims=True)
+    relative = np.where(found, squared - np.where(np.isfinite(nearest), nearest, 0.0), np.inf)
+    return np.exp(-0.5 * relative).astype(np.float32)
+
+
+def neighbour_weights(dist: np.ndarray, ids: np.ndarray, eps: float,
+                      voter_weights: np.ndarray | None = None,
+                      density: np.ndarray | None = None) -> np.ndarray:
+    """float32 [N, k]: 1 / (d + eps) of each neighbour (dist, ids [N, k]; 0 where missing), or
+    its density [N, k] when given (:func:`density_factors`), times voter_weights [M] of its row
+    when given."""
+    found = np.isfinite(dist)
+    if density is not None:
+        weights = np.where(found, density, 0.0).astype(np.float32)
+    else:
+        weights = np.where(found, 1.0 / (np.where(found, dist, 0.0) + eps),
+                           0.0).astype(np.float32)
     if voter_weights is not None:
         weights *= np.asarray(voter_weights, dtype=np.float32)[np.where(found, ids, 0)]
     return weights
 
 
 def vote(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
-         voter_weights: np.ndarray | None = None) -> np.ndarray:
-    """float32 [N, K] inverse-distance weighted mean of sem_probs [M, K] over neighbours.
+         voter_weights: np.ndarray | None = None, density: np.ndarray | None = None
+         ) -> np.ndarray:
+    """float32 [N, K] inverse-distance (or density, [N, k] when given) weighted mean of
+    sem_probs [M, K] over neighbours.
 
     dist, ids: [N, k] neighbour distances (inf where missing) and rows of sem_probs. Rows with no
     neighbour are 0. voter_weights [M] (e.g. opacities) multiply each neighbour's weight.
     """
-    weights = neighbour_weights(dist, ids, eps, voter_weights)
+    weights = neighbour_weights(dist, ids, eps, voter_weights, density)
     rows = np.where(np.isfinite(dist), ids, 0)
     acc = np.zeros((dist.shape[0], sem_probs.shape[1]), dtype=np.float32)
     for j in range(dist.shape[1]):
@@ -108,10 +148,12 @@ def vote(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
 
 
 def moving_share(motion_mask: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
-                 threshold: float, voter_weights: np.ndarray | None = None) -> np.ndarray:
+                 threshold: float, voter_weights: np.ndarray | None = None,
+                 density: np.ndarray | None = None) -> np.ndarray:
     """float32 [N]: the vote weight of the neighbours whose motion mask [M] is at least
-    `threshold` (moving Gaussians; dist, ids [N, k] as in :func:`vote`); 0 without neighbours."""
-    weights = neighbour_weights(dist, ids, eps, voter_weights)
+    `threshold` (moving Gaussians; dist, ids, density as in :func:`vote`); 0 without
+    neighbours."""
+    weights = neighbour_weights(dist, ids, eps, voter_weights, density)
     moving = np.asarray(motion_mask)[np.where(np.isfinite(dist), ids, 0)] >= threshold
     total = weights.sum(axis=1)
     share = (weights * moving).sum(axis=1)
@@ -119,14 +161,15 @@ def moving_share(motion_mask: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps
 
 
 def consensus(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, winner: np.ndarray,
-              eps: float, voter_weights: np.ndarray | None = None) -> np.ndarray:
+              eps: float, voter_weights: np.ndarray | None = None,
+              density: np.ndarray | None = None) -> np.ndarray:
     """float32 [N]: the vote weight of the neighbours whose own argmax is the point's winning
-    class winner [N] (dist, ids [N, k] as in :func:`vote`); 0 where a point has no neighbour.
+    class winner [N] (dist, ids, density as in :func:`vote`); 0 where a point has no neighbour.
 
     The entropy of the mean distribution cannot tell a point amid Gaussians that all lean to
     its class from one on a boundary where two confident groups disagree and one barely wins.
     """
-    weights = neighbour_weights(dist, ids, eps, voter_weights)
+    weights = neighbour_weights(dist, ids, eps, voter_weights, density)
     # one argmax per Gaussian, not a [N, k, K] gather of every neighbour's distribution
     own = np.argmax(np.asarray(sem_probs), axis=1)[np.where(np.isfinite(dist), ids, 0)]
     total = weights.sum(axis=1)
@@ -191,8 +234,10 @@ def neighbours(state: GaussianFrameState, rows: np.ndarray, points_world: np.nda
 def informed_share(state: GaussianFrameState, usable: np.ndarray, informed: np.ndarray,
                    points_world: np.ndarray, cfg: PointLabelConfig,
                    cache: StaticTreeCache | None) -> np.ndarray:
-    """float32 [N]: the vote weight of informed rows among each point's k nearest usable rows
-    (usable [M] ⊇ informed); 1 where no usable Gaussian lies in the radius."""
+    """float32 [N]: the inverse-distance weight of informed rows among each point's k nearest
+    usable rows (usable [M] ⊇ informed); 1 where no usable Gaussian lies in the radius. It
+    measures how much of the neighbourhood the cameras informed, not a class vote: a point
+    inside one informed ellipsoid amid uninformed ones is still poorly covered."""
     dist, ids, _ = neighbours(state, usable, points_world, cfg,
                               None if cache is None else cache.sibling("usable"))
     weights = neighbour_weights(dist, ids, cfg.distance_epsilon,
@@ -219,14 +264,17 @@ def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.nd
     """
     dist, ids, _ = neighbours(state, rows, points_world, cfg, cache)
     voter_weights = state.opacities if cfg.opacity_weighted else None
-    probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
+    density = (density_factors(state, dist, ids, points_world, cfg.density_min_scale)
+               if cfg.density_min_scale > 0 else None)
+    probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights, density)
     moving = moving_share(state.motion_mask, dist, ids, cfg.distance_epsilon,
-                          cfg.static_mask_threshold, voter_weights) if with_moving_share else None
+                          cfg.static_mask_threshold, voter_weights,
+                          density) if with_moving_share else None
     winner = np.argmax(probs, axis=1)
     certainty = normalised_certainty(probs)
     if cfg.consensus:
         certainty = certainty * consensus(state.sem_probs, dist, ids, winner,
-                                          cfg.distance_epsilon, voter_weights)
+                                          cfg.distance_epsilon, voter_weights, density)
     if usable is not None and cfg.informed_share:
         certainty = certainty * informed_share(state, usable, rows, points_world, cfg, cache)
     if view_factor is not None:

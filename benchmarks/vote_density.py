@@ -24,7 +24,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from loso import FIGURES, STORE_PREFIX, parse_floats, scores
+from loso import FIGURES, STORE_PREFIX, lowest_mean, parse_floats, scores
 from quality_runs import job_args, run_python
 from suites import KITTI_REAL, shared_data_dir
 
@@ -116,13 +116,15 @@ def mean_of(figures: dict[str, dict[float, list]], scenes: list[str], floor: flo
 
 def folds(figures: dict[str, dict[float, list]], floors: tuple[float, ...],
           default: float = DEFAULT_FLOOR) -> dict:
-    """Held-out sequence -> the floor the others choose, its figures there and those at the
-    `default` floor (in sample)."""
+    """Held-out sequence -> the floor the others choose (ties: the nearest to `default`), its
+    figures there and those at the `default` floor (in sample)."""
     scenes = list(figures)
     out = {}
     for held in scenes:
-        others = [s for s in scenes if s != held]
-        chosen = min(floors, key=lambda f: mean_of(figures, others, f, "augrc_all"))
+        # one {(floor,): AUGRC(all)} per run of the other sequences, chosen as loso.py chooses
+        runs = [{(f,): figures[s][f][i]["augrc_all"] for f in floors}
+                for s in scenes if s != held for i in range(len(figures[s][floors[0]]))]
+        (chosen,) = lowest_mean(runs, (default,))
         out[held] = {"floor": chosen,
                      "held_out": {k: mean_of(figures, [held], chosen, k) for k in FIGURES},
                      "in_sample": {k: mean_of(figures, [held], default, k)

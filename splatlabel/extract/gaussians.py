@@ -48,6 +48,21 @@ def inverse_covariances(rotations: np.ndarray, scales: np.ndarray) -> np.ndarray
     return (rotations * inv_var[:, None, :]) @ rotations.transpose(0, 2, 1)
 
 
+def quadric_coefficients(inverse_covariance: np.ndarray) -> np.ndarray:
+    """[N, 6] the coefficients of the quadric x'Σ⁻¹x of Σ⁻¹ [N, 3, 3] (dtype kept): a third of
+    the memory traffic of gathering 3x3 matrices per (Gaussian, point) pair."""
+    c = inverse_covariance
+    return np.stack([c[:, 0, 0], c[:, 1, 1], c[:, 2, 2],
+                     2 * c[:, 0, 1], 2 * c[:, 0, 2], 2 * c[:, 1, 2]], axis=1)
+
+
+def quadric_form(q: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """x'Σ⁻¹x from the six quadric coefficients q [..., 6] and offsets d [..., 3] -> [...]."""
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    return (q[..., 0] * x * x + q[..., 1] * y * y + q[..., 2] * z * z
+            + q[..., 3] * x * y + q[..., 4] * x * z + q[..., 5] * y * z)
+
+
 def box_half_extents(rotations: np.ndarray, scales: np.ndarray, sigma: float) -> np.ndarray:
     """float64 [N, 3]: half extents of the axis-aligned box around each ellipsoid at `sigma`;
     rotations [N, 3, 3], scales [N, 3] (standard deviations).

@@ -46,6 +46,8 @@ from splatlabel.extract.gaussians import (
     box_half_extents,
     check_scan,
     inverse_covariances,
+    quadric_coefficients,
+    quadric_form,
     quat_to_rotmat,
     transform_points,
 )
@@ -74,12 +76,9 @@ class LidarGaussians:
         self.scales = np.maximum(np.asarray(state.scales[keep], np.float64), min_scale)  # [N, 3]
         self.opacities = np.asarray(state.opacities[keep], dtype=np.float32)  # [N]
         self.sem_probs = np.asarray(state.sem_probs[keep], dtype=np.float32)  # [N, K]
-        inv_cov = inverse_covariances(self.rotations, self.scales)  # [N, 3, 3]
-        # Σ⁻¹ as the six coefficients of the quadric x'Σ⁻¹x, float32: a third of the memory
-        # traffic of gathering 3x3 float64 matrices per (Gaussian, voxel) pair.
-        self.quadric = np.stack([inv_cov[:, 0, 0], inv_cov[:, 1, 1], inv_cov[:, 2, 2],
-                                 2 * inv_cov[:, 0, 1], 2 * inv_cov[:, 0, 2], 2 * inv_cov[:, 1, 2]],
-                                axis=1).astype(np.float32)  # [N, 6]
+        # Σ⁻¹ as the six coefficients of the quadric x'Σ⁻¹x, float32 (memory traffic per pair)
+        self.quadric = quadric_coefficients(
+            inverse_covariances(self.rotations, self.scales)).astype(np.float32)  # [N, 6]
         self.means32 = self.means.astype(np.float32)  # [N, 3]
 
     def __len__(self) -> int:
@@ -97,13 +96,6 @@ class LidarGaussians:
         """float32 [P]: squared Mahalanobis distance of points [P, 3] to Gaussians gaussian [P]."""
         d = np.asarray(points, dtype=np.float32) - self.means32[gaussian]
         return quadric_form(self.quadric[gaussian], d)
-
-
-def quadric_form(q: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """x'Σ⁻¹x from the six quadric coefficients q [..., 6] and offsets d [..., 3] -> [...]."""
-    x, y, z = d[..., 0], d[..., 1], d[..., 2]
-    return (q[..., 0] * x * x + q[..., 1] * y * y + q[..., 2] * z * z
-            + q[..., 3] * x * y + q[..., 4] * x * z + q[..., 5] * y * z)
 
 
 def near_grid(means: np.ndarray, scales: np.ndarray, pose: np.ndarray, grid: VoxelGrid,

@@ -57,7 +57,14 @@ from splatlabel.classes import index_to_raw
 from splatlabel.extract.completion import BELOW_ONE, Completion, CompletionConfig
 from splatlabel.extract.config import DEFAULT, ExtractConfig, PointLabelConfig, ViewCheckConfig
 from splatlabel.extract.fusion import fuse_seen
-from splatlabel.extract.gaussians import check_scan, quat_to_rotmat, transform_points
+from splatlabel.extract.gaussians import (
+    check_scan,
+    inverse_covariances,
+    quadric_coefficients,
+    quadric_form,
+    quat_to_rotmat,
+    transform_points,
+)
 from splatlabel.extract.geometry_filter import LidarSupport
 from splatlabel.extract.knn import (
     KnnIndex,
@@ -96,17 +103,19 @@ def density_factors(state: GaussianFrameState, dist: np.ndarray, ids: np.ndarray
     if min_scale <= 0:
         raise ValueError(f"density_factors: min_scale must be > 0 m, got {min_scale}")
     found = np.isfinite(dist)
-    rows = np.where(found, ids, 0)
+    # one Σ⁻¹ per Gaussian that votes, not one rotation per (point, neighbour) pair
+    voters, pair_voter = np.unique(np.where(found, ids, 0), return_inverse=True)
+    pair_voter = pair_voter.reshape(dist.shape)
+    sigma = np.maximum(state.scales[voters].astype(np.float64), min_scale)
+    quadric = quadric_coefficients(inverse_covariances(quat_to_rotmat(state.quats[voters]),
+                                                       sigma))  # [V, 6] float64
+    means = state.means[voters].astype(np.float64)
     squared = np.full(dist.shape, np.inf)
     for start in range(0, len(points_world), DENSITY_BLOCK):
         block = slice(start, start + DENSITY_BLOCK)
-        near = rows[block]
-        offset = (np.asarray(points_world[block], dtype=np.float64)[:, None, :]
-                  - state.means[near].astype(np.float64))
-        rotation = quat_to_rotmat(state.quats[near.ravel()]).reshape(*near.shape, 3, 3)
-        local = np.einsum("nkji,nkj->nki", rotation, offset)  # Rᵀ · offset: the Gaussian's axes
-        sigma = np.maximum(state.scales[near].astype(np.float64), min_scale)
-        squared[block] = np.where(found[block], np.sum(np.square(local / sigma), axis=2), np.inf)
+        near = pair_voter[block]
+        offset = np.asarray(points_world[block], dtype=np.float64)[:, None, :] - means[near]
+        squared[block] = np.where(found[block], quadric_form(quadric[near], offset), np.inf)
     nearest = np.min(squared, axis=1, keepdims=True)
     relative = np.where(found, squared - np.where(np.isfinite(nearest), nearest, 0.0), np.inf)
     return np.exp(-0.5 * relative).astype(np.float32)

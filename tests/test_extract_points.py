@@ -453,3 +453,19 @@ def test_the_static_tree_cache_gives_the_same_labels_and_is_rebuilt_when_needed(
     state.means[10] += np.float32(0.01)  # a "static" centre moved by 1 cm
     label_points(state, points, np.eye(4), DEFAULT, cache=cache)
     assert cache.builds == 3
+
+
+def test_vote_and_shares_ignore_missing_neighbours():
+    """A missing neighbour (weight 0) may carry any id, even one past the Gaussians (the KD-tree's
+    "not found"): it adds nothing to the vote or to a share, and a point without weight gets the
+    share's empty value."""
+    from splatlabel.extract.points import neighbour_weights, vote, weight_share
+
+    sem = np.array([[0.9, 0.1], [0.2, 0.8]], dtype=np.float32)
+    dist = np.array([[0.5, np.inf], [np.inf, np.inf]])
+    ids = np.array([[1, 2], [2, 2]])  # 2 is past the two Gaussians
+    weights = neighbour_weights(dist, ids, 1e-3)
+    np.testing.assert_allclose(vote(sem, ids, weights), [[0.2, 0.8], [0.0, 0.0]])
+    member = np.array([[True, False], [True, True]])
+    np.testing.assert_allclose(weight_share(member, weights, empty=1.0), [1.0, 1.0])
+    np.testing.assert_allclose(weight_share(~member, weights, empty=0.0), [0.0, 0.0])

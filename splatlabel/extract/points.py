@@ -138,52 +138,48 @@ def neighbour_weights(dist: np.ndarray, ids: np.ndarray, eps: float,
     return weights
 
 
-def vote(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
-         voter_weights: np.ndarray | None = None, density: np.ndarray | None = None
-         ) -> np.ndarray:
-    """float32 [N, K] inverse-distance (or density, [N, k] when given) weighted mean of
-    sem_probs [M, K] over neighbours.
+def vote(sem_probs: np.ndarray, ids: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """float32 [N, K]: the weighted mean of sem_probs [M, K] over each point's neighbours.
 
-    dist, ids: [N, k] neighbour distances (inf where missing) and rows of sem_probs. Rows with no
-    neighbour are 0. voter_weights [M] (e.g. opacities) multiply each neighbour's weight.
+    ids: [N, k] rows of sem_probs; weights: [N, k] each neighbour's weight
+    (:func:`neighbour_weights`, 0 where missing). Rows with no weight are 0.
     """
-    weights = neighbour_weights(dist, ids, eps, voter_weights, density)
-    rows = np.where(np.isfinite(dist), ids, 0)
-    acc = np.zeros((dist.shape[0], sem_probs.shape[1]), dtype=np.float32)
-    for j in range(dist.shape[1]):
+    rows = np.where(weights > 0, ids, 0)
+    acc = np.zeros((ids.shape[0], sem_probs.shape[1]), dtype=np.float32)
+    for j in range(ids.shape[1]):
         acc += weights[:, j:j + 1] * sem_probs[rows[:, j]]
     total = weights.sum(axis=1, keepdims=True)
     return np.divide(acc, total, out=np.zeros_like(acc), where=total > 0)
 
 
-def moving_share(motion_mask: np.ndarray, dist: np.ndarray, ids: np.ndarray, eps: float,
-                 threshold: float, voter_weights: np.ndarray | None = None,
-                 density: np.ndarray | None = None) -> np.ndarray:
-    """float32 [N]: the vote weight of the neighbours whose motion mask [M] is at least
-    `threshold` (moving Gaussians; dist, ids, density as in :func:`vote`); 0 without
-    neighbours."""
-    weights = neighbour_weights(dist, ids, eps, voter_weights, density)
-    moving = np.asarray(motion_mask)[np.where(np.isfinite(dist), ids, 0)] >= threshold
+def weight_share(member: np.ndarray, weights: np.ndarray, empty: float) -> np.ndarray:
+    """float32 [N]: the share of each point's neighbour weight [N, k] on the neighbours where
+    member [N, k] is set; `empty` where a point has no weight."""
     total = weights.sum(axis=1)
-    share = (weights * moving).sum(axis=1)
-    return np.where(total > 0, share / np.where(total > 0, total, 1.0), 0.0).astype(np.float32)
+    share = (weights * member).sum(axis=1)
+    return np.where(total > 0, share / np.where(total > 0, total, 1.0), empty).astype(np.float32)
 
 
-def consensus(sem_probs: np.ndarray, dist: np.ndarray, ids: np.ndarray, winner: np.ndarray,
-              eps: float, voter_weights: np.ndarray | None = None,
-              density: np.ndarray | None = None) -> np.ndarray:
+def moving_share(motion_mask: np.ndarray, ids: np.ndarray, weights: np.ndarray,
+                 threshold: float) -> np.ndarray:
+    """float32 [N]: the vote weight of the neighbours whose motion mask [M] is at least
+    `threshold` (moving Gaussians; ids, weights [N, k] as in :func:`vote`); 0 without
+    neighbours."""
+    moving = np.asarray(motion_mask)[np.where(weights > 0, ids, 0)] >= threshold
+    return weight_share(moving, weights, 0.0)
+
+
+def consensus(sem_probs: np.ndarray, ids: np.ndarray, weights: np.ndarray,
+              winner: np.ndarray) -> np.ndarray:
     """float32 [N]: the vote weight of the neighbours whose own argmax is the point's winning
-    class winner [N] (dist, ids, density as in :func:`vote`); 0 where a point has no neighbour.
+    class winner [N] (ids, weights [N, k] as in :func:`vote`); 0 where a point has no neighbour.
 
     The entropy of the mean distribution cannot tell a point amid Gaussians that all lean to
     its class from one on a boundary where two confident groups disagree and one barely wins.
     """
-    weights = neighbour_weights(dist, ids, eps, voter_weights, density)
     # one argmax per Gaussian, not a [N, k, K] gather of every neighbour's distribution
-    own = np.argmax(np.asarray(sem_probs), axis=1)[np.where(np.isfinite(dist), ids, 0)]
-    total = weights.sum(axis=1)
-    agreeing = (weights * (own == winner[:, None])).sum(axis=1)
-    return np.divide(agreeing, total, out=np.zeros_like(total), where=total > 0)
+    own = np.argmax(np.asarray(sem_probs), axis=1)[np.where(weights > 0, ids, 0)]
+    return weight_share(own == winner[:, None], weights, 0.0)
 
 
 def usable_gaussians(state: GaussianFrameState, config: ExtractConfig,
@@ -253,9 +249,7 @@ def informed_share(state: GaussianFrameState, usable: np.ndarray, informed: np.n
                                 state.opacities if cfg.opacity_weighted else None)
     is_informed = np.zeros(len(state.means), dtype=bool)
     is_informed[informed] = True
-    total = weights.sum(axis=1)
-    share = (weights * is_informed[np.where(np.isfinite(dist), ids, 0)]).sum(axis=1)
-    return np.where(total > 0, share / np.where(total > 0, total, 1.0), 1.0).astype(np.float32)
+    return weight_share(is_informed[np.where(weights > 0, ids, 0)], weights, 1.0)
 
 
 def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.ndarray,
@@ -275,15 +269,14 @@ def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.nd
     voter_weights = state.opacities if cfg.opacity_weighted else None
     density = (density_factors(state, dist, ids, points_world, cfg.density_min_scale)
                if cfg.density_min_scale > 0 else None)
-    probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights, density)
-    moving = moving_share(state.motion_mask, dist, ids, cfg.distance_epsilon,
-                          cfg.static_mask_threshold, voter_weights,
-                          density) if with_moving_share else None
+    weights = neighbour_weights(dist, ids, cfg.distance_epsilon, voter_weights, density)
+    probs = vote(state.sem_probs, ids, weights)
+    moving = (moving_share(state.motion_mask, ids, weights, cfg.static_mask_threshold)
+              if with_moving_share else None)
     winner = np.argmax(probs, axis=1)
     certainty = normalised_certainty(probs)
     if cfg.consensus:
-        certainty = certainty * consensus(state.sem_probs, dist, ids, winner,
-                                          cfg.distance_epsilon, voter_weights, density)
+        certainty = certainty * consensus(state.sem_probs, ids, weights, winner)
     if usable is not None and cfg.informed_share:
         certainty = certainty * informed_share(state, usable, rows, points_world, cfg, cache)
     if view_factor is not None:
@@ -326,7 +319,8 @@ def fallback_vote(state: GaussianFrameState, rows: np.ndarray, points: np.ndarra
     # recomputed from the current centres: a cached tree may be up to static_tolerance stale
     dist = np.linalg.norm((points[:, None, :] - state.means[ids]) * stretch, axis=2)
     voter_weights = state.opacities if cfg.opacity_weighted else None
-    probs = vote(state.sem_probs, dist, ids, cfg.distance_epsilon, voter_weights)
+    probs = vote(state.sem_probs, ids, neighbour_weights(dist, ids, cfg.distance_epsilon,
+                                                         voter_weights))
     return probs, dist.min(axis=1)
 
 

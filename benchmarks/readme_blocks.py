@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from chunk_length import json_markdown as chunk_length_table
 from fusion_headroom import markdown as headroom_table
 from loso import markdown as loso_table
 from quality import ablation_key
@@ -479,6 +480,19 @@ def kitti_real_density(results: Path) -> str:
                                            "other sequences."), "", density_tables(figures)])
 
 
+def kitti_real_chunk_length(results: Path) -> str:
+    """SplatLabel's margins over views+completion on the same points from a shorter chunk
+    (results/kitti-real/chunk_length.json, `benchmarks/chunk_length.py`)."""
+    source = f"{KITTI_REAL}/chunk_length.json"
+    figures = json.loads((results / source).read_text())
+    scene = next(iter(figures["figures"].values()))
+    seeds = {length: len(scene[length][SPLATLABEL]) for length in ("whole", "cut")}
+    return "\n".join([json_source(source, f" Means over {seeds['whole']} SplatLabel training "
+                                           f"seeds in the whole run and {seeds['cut']} in the "
+                                           "cut one."), "",
+                      chunk_length_table(figures)])
+
+
 def segmenter_errors(results: Path) -> str:
     """The real segmenter's error structure beside the oracle presets', real and synthetic."""
     source = "segmenter-errors/errors.json"
@@ -645,6 +659,7 @@ BLOCKS: dict[str, Callable[[Path], str]] = {
     "kitti-real-ablations": kitti_real_ablations, "kitti-real-breakdown": kitti_real_breakdown,
     "kitti-real-unseen": kitti_real_unseen, "kitti-real-loso": kitti_real_loso,
     "kitti-real-headroom": kitti_real_headroom, "kitti-real-density": kitti_real_density,
+    "kitti-real-chunk-length": kitti_real_chunk_length,
     "standard-targets": standard_targets, "standard-scenes": standard_scenes,
     "standard-ablations": standard_ablations, "standard-seeds": standard_seeds,
     "kitti-mini": kitti_mini, "pictures": pictures, "segmenter": segmenter,

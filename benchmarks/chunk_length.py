@@ -1,0 +1,221 @@
+"""What the Gaussians add as the chunk grows, on the real sequences.
+
+    python benchmarks/chunk_length.py --work DIR/work --out DIR2 [--frames 5] [--seeds 0,1]
+                                      [--json OUT]
+
+DIR is a `benchmarks/quality.py --suite kitti-real --keep-stores` run: each sequence labelled
+from all its frames (one chunk). DIR2/data gets the shared sample cut to each sequence's last
+`--frames` frames (links to the files; poses and times cut to match), and quality.py labels
+that cut sample into DIR2/run with voting, views+completion and SplatLabel (reused when its
+report exists). The same points, those of the last frames, are then scored twice: labelled from
+the whole sequence (DIR) and from those frames alone (DIR2). The camera domain is each run's
+own (points some camera of its chunk saw), so a shorter chunk has fewer camera points; the
+class-averaged AUGRC(all) and mIoU-19(all) are over identical points. Prints per sequence and
+on the mean SplatLabel's (mean of its seeds) margin over views+completion in both; ``--json``
+keeps every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+from loso import STORE_PREFIX, scores
+from quality_runs import run_python
+from suites import KITTI_REAL, SHARED_DATA_ENV, shared_data_dir
+
+from splatlabel.data import open_sequence
+from splatlabel.eval.points import PointEvalConfig, frame_domains, gather_points, labelled_frames
+from splatlabel.eval.tables import markdown_table
+from splatlabel.eval.verdicts import HYBRID
+
+FRAMES = 5  # the cut sequences' length, frames (the shared ones have 10)
+SEEDS = "0,1"  # SplatLabel's training seeds in the cut run
+LABELLERS = ("voting", HYBRID, "splatlabel")  # what the cut run labels (quality.py names)
+CUT_FILES = ("poses.txt", "times.txt")  # one line per frame: cut to the kept frames
+SPLATLABEL = "splatlabel"
+MEASURES = ("augrc_all", "miou_all", "camera_share", "augrc_camera", "miou_camera")
+LENGTHS = ("whole", "cut")  # labelled from the whole sequence / from its last frames alone
+
+
+def cut_sequence(src: Path, dest: Path, keep: int) -> list[str]:
+    """`dest`: the sequence directory `src` with its last `keep` frames only: every per-frame
+    file (any folder, by the frame id its name starts with) linked, the per-frame text files
+    cut to those frames' lines, the rest linked. Returns the kept frame ids."""
+    ids = open_sequence(src).frame_ids
+    if keep < 1 or keep > len(ids):
+        raise SystemExit(f"{src}: cannot keep {keep} of its {len(ids)} frames")
+    kept = ids[-keep:]
+    dest.mkdir(parents=True, exist_ok=True)
+    for entry in sorted(src.iterdir()):
+        target = dest / entry.name
+        if entry.is_dir():
+            target.mkdir(exist_ok=True)
+            for file in sorted(entry.iterdir()):
+                if file.name.split(".")[0] in kept and not (target / file.name).exists():
+                    (target / file.name).symlink_to(file.resolve())
+        elif entry.name in CUT_FILES:
+            lines = entry.read_text().splitlines()
+            if len(lines) != len(ids):
+                raise SystemExit(f"{entry}: {len(lines)} lines for {len(ids)} frames")
+            target.write_text("\n".join(lines[-keep:]) + "\n")
+        elif not target.exists():
+            target.symlink_to(entry.resolve())
+    return kept
+
+
+def cut_sample(out: Path, keep: int) -> Path:
+    """out/data: every kitti-real sequence cut to its last `keep` frames, with the shared
+    models linked beside it (the suite reads the segmenter from there)."""
+    data = out / "data"
+    for spec in KITTI_REAL.scenes:
+        cut_sequence(shared_data_dir() / spec.shared, data / spec.shared, keep)
+    models = out / "models"
+    if not models.exists():
+        models.symlink_to((shared_data_dir().parent / "models").resolve())
+    return data
+
+
+@contextmanager
+def shared_data(path: Path):
+    """The suites read the shared sample from `path` while inside."""
+    before = os.environ.get(SHARED_DATA_ENV)
+    os.environ[SHARED_DATA_ENV] = str(path)
+    try:
+        yield
+    finally:
+        if before is None:
+            del os.environ[SHARED_DATA_ENV]
+        else:
+            os.environ[SHARED_DATA_ENV] = before
+
+
+def label_cut(data: Path, run: Path, seeds: str) -> None:
+    """quality.py's kitti-real suite on the cut sample, unless `run` already holds its report."""
+    if (run / "report.json").is_file():
+        return
+    args = ["benchmarks/quality.py", "--suite", KITTI_REAL.name, "--out", str(run),
+            "--seeds", seeds, "--keep-stores", "--labellers", ",".join(LABELLERS)]
+    with shared_data(data):
+        result = run_python(args, run.parent / "quality.log")
+    if result.rc != 0:
+        raise SystemExit(f"{run}: quality.py failed (exit {result.rc}): {result.tail()}")
+
+
+def figures(points) -> dict[str, float]:
+    """MEASURES of one labeller's gathered points."""
+    camera = points.domains["camera"]
+    augrc_all, miou_all = scores(points.gt19, points.pred19, points.confidence)
+    augrc_camera, miou_camera = scores(points.gt19[camera], points.pred19[camera],
+                                       points.confidence[camera])
+    return dict(zip(MEASURES, (augrc_all, miou_all, 100.0 * float(camera.mean()),
+                               augrc_camera, miou_camera), strict=True))
+
+
+def scene_labellers(seq, scene_dir: Path, frames: list[int], masks: dict) -> dict:
+    """{labeller: [figures per run]} of SplatLabel's stores and views+completion on `frames`,
+    with gt [M] to check that two runs score the same points."""
+    seq_name = seq.path.name
+    dirs = {SPLATLABEL: [s / "sequences" / seq_name
+                         for s in sorted(scene_dir.glob(f"{STORE_PREFIX}*")) if s.is_dir()],
+            HYBRID: [scene_dir / HYBRID]}
+    out, gt = {}, None
+    for name, pred_dirs in dirs.items():
+        out[name] = []
+        for pred_dir in pred_dirs:
+            points = gather_points(seq, pred_dir, frames, masks=masks)
+            gt = points.gt19 if gt is None else gt
+            if not np.array_equal(gt, points.gt19):
+                raise SystemExit(f"{pred_dir}: scores other points than {dirs[SPLATLABEL][0]}")
+            out[name].append(figures(points))
+        if not out[name]:
+            raise SystemExit(f"{scene_dir}: no {name} run")
+    return {"labellers": out, "gt": gt}
+
+
+def scene_lengths(spec, work: Path, cut_run: Path, cut_data: Path, keep: int) -> dict:
+    """{length: {labeller: [figures]}} of one sequence's last `keep` frames, labelled from the
+    whole sequence and from those frames alone."""
+    whole = open_sequence(shared_data_dir() / spec.shared)
+    frames = labelled_frames(whole)
+    masks = frame_domains(whole, frames, PointEvalConfig())  # the whole chunk's camera domain
+    last = {name: parts[-keep:] for name, parts in masks.items()}
+    long = scene_labellers(whole, work / spec.name, frames[-keep:], last)
+    cut = open_sequence(cut_data / spec.shared)
+    cut_frames = labelled_frames(cut)
+    short = scene_labellers(cut, cut_run / "work" / spec.name, cut_frames,
+                            frame_domains(cut, cut_frames, PointEvalConfig()))
+    if not np.array_equal(long["gt"], short["gt"]):
+        raise SystemExit(f"{spec.name}: the cut sequence's points differ from the last {keep} "
+                         "frames of the whole one")
+    return {"whole": long["labellers"], "cut": short["labellers"]}
+
+
+def mean_run(runs: list[dict]) -> dict[str, float]:
+    return {k: statistics.fmean(r[k] for r in runs) for k in MEASURES}
+
+
+def margins(by_length: dict) -> dict[str, dict[str, float]]:
+    """{length: SplatLabel's seed mean minus views+completion, per measure (the camera share:
+    SplatLabel's)}."""
+    out = {}
+    for length in LENGTHS:
+        ours, theirs = mean_run(by_length[length][SPLATLABEL]), mean_run(by_length[length][HYBRID])
+        out[length] = {k: ours[k] - theirs[k] for k in MEASURES} | {
+            "camera_share": ours["camera_share"]}
+    return out
+
+
+def markdown(results: dict, keep: int) -> str:
+    """Per sequence and on the mean: the camera share and SplatLabel's margins over
+    views+completion, labelled from the whole sequence / from its last `keep` frames."""
+    rows, table = [], {s: margins(r) for s, r in results.items()}
+    for scene, m in [*table.items(), ("mean", {
+            length: {k: statistics.fmean(t[length][k] for t in table.values())
+                     for k in MEASURES} for length in LENGTHS})]:
+        rows.append([scene, *(" / ".join(f"{m[length][k]:{fmt}}" for length in LENGTHS)
+                              for k, fmt in (("camera_share", ".0f"), ("augrc_all", "+.2f"),
+                                             ("miou_all", "+.2f"), ("augrc_camera", "+.2f"),
+                                             ("miou_camera", "+.2f")))])
+    header = ["sequence", "% points in the camera domain", "Δ AUGRC(all)", "Δ mIoU-19(all)",
+              "Δ AUGRC camera", "Δ mIoU-19 camera"]
+    return (f"The last {keep} frames of each sequence labelled from the whole sequence / from\n"
+            f"those {keep} frames alone; Δ = SplatLabel (mean of its seeds) − views+completion."
+            "\n\n" + markdown_table(header, rows))
+
+
+def json_markdown(data: dict) -> str:
+    """:func:`markdown` of a ``--json`` file's contents."""
+    return markdown(data["figures"], data["frames"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--work", type=Path, required=True, help="quality.py OUT/work directory")
+    p.add_argument("--out", type=Path, required=True, help="where the cut sample and run go")
+    p.add_argument("--frames", type=int, default=FRAMES, help="frames kept per sequence")
+    p.add_argument("--seeds", default=SEEDS, help="SplatLabel's seeds in the cut run")
+    p.add_argument("--json", type=Path, help="write every figure here")
+    args = p.parse_args(argv)
+    data = cut_sample(args.out, args.frames)
+    run = args.out / "run"
+    label_cut(data, run, args.seeds)
+    results = {spec.name: scene_lengths(spec, args.work, run, data, args.frames)
+               for spec in KITTI_REAL.scenes if (args.work / spec.name).is_dir()}
+    print(markdown(results, args.frames))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"frames": args.frames, "seeds": args.seeds,
+                                         "figures": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

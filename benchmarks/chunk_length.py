@@ -25,13 +25,13 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-import numpy as np
 from loso import STORE_PREFIX, scores
 from quality_runs import run_python
 from suites import KITTI_REAL, SHARED_DATA_ENV, shared_data_dir
 
 from splatlabel.data import open_sequence
 from splatlabel.eval.points import PointEvalConfig, frame_domains, gather_points, labelled_frames
+from splatlabel.eval.selective import PERCENT
 from splatlabel.eval.tables import markdown_table
 from splatlabel.eval.verdicts import HYBRID
 
@@ -42,12 +42,17 @@ CUT_FILES = ("poses.txt", "times.txt")  # one line per frame: cut to the kept fr
 SPLATLABEL = "splatlabel"
 MEASURES = ("augrc_all", "miou_all", "camera_share", "augrc_camera", "miou_camera")
 LENGTHS = ("whole", "cut")  # labelled from the whole sequence / from its last frames alone
+DATA, RUN, MODELS, WORK = "data", "run", "models", "work"  # folders under --out (WORK: the
+# run's, as quality.py writes it)
+SETTINGS_FILE = "settings.json"  # under --out: the frames and seeds its cut sample was made with
+PREDICTIONS = "predictions"  # a store's label folder: a store without one labelled nothing
 
 
 def cut_sequence(src: Path, dest: Path, keep: int) -> list[str]:
-    """`dest`: the sequence directory `src` with its last `keep` frames only: every per-frame
-    file (any folder, by the frame id its name starts with) linked, the per-frame text files
-    cut to those frames' lines, the rest linked. Returns the kept frame ids."""
+    """`dest`: the sequence directory `src` with its last `keep` frames only: in each folder
+    the files whose name starts with a kept frame id linked (the others left out), the
+    per-frame text files cut to those frames' lines, the other top-level files linked. Returns
+    the kept frame ids."""
     ids = open_sequence(src).frame_ids
     if keep < 1 or keep > len(ids):
         raise SystemExit(f"{src}: cannot keep {keep} of its {len(ids)} frames")
@@ -61,7 +66,7 @@ def cut_sequence(src: Path, dest: Path, keep: int) -> list[str]:
                 if file.name.split(".")[0] in kept and not (target / file.name).exists():
                     (target / file.name).symlink_to(file.resolve())
         elif entry.name in CUT_FILES:
-            lines = entry.read_text().splitlines()
+            lines = [line for line in entry.read_text().splitlines() if line.strip()]
             if len(lines) != len(ids):
                 raise SystemExit(f"{entry}: {len(lines)} lines for {len(ids)} frames")
             target.write_text("\n".join(lines[-keep:]) + "\n")
@@ -70,13 +75,28 @@ def cut_sequence(src: Path, dest: Path, keep: int) -> list[str]:
     return kept
 
 
+def check_settings(out: Path, keep: int, seeds: str) -> None:
+    """Record the frames and seeds `out` is made with; SystemExit when it was made with others
+    (its cut sample and run would not match the request)."""
+    wanted = {"frames": keep, "seeds": seeds}
+    path = out / SETTINGS_FILE
+    if path.is_file():
+        found = json.loads(path.read_text())
+        if found != wanted:
+            raise SystemExit(f"{path}: {out} was made with {found}, not {wanted}; use another "
+                             "--out")
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(wanted))
+
+
 def cut_sample(out: Path, keep: int) -> Path:
     """out/data: every kitti-real sequence cut to its last `keep` frames, with the shared
     models linked beside it (the suite reads the segmenter from there)."""
-    data = out / "data"
+    data = out / DATA
     for spec in KITTI_REAL.scenes:
         cut_sequence(shared_data_dir() / spec.shared, data / spec.shared, keep)
-    models = out / "models"
+    models = out / MODELS
     if not models.exists():
         models.symlink_to((shared_data_dir().parent / "models").resolve())
     return data
@@ -114,50 +134,60 @@ def figures(points) -> dict[str, float]:
     augrc_all, miou_all = scores(points.gt19, points.pred19, points.confidence)
     augrc_camera, miou_camera = scores(points.gt19[camera], points.pred19[camera],
                                        points.confidence[camera])
-    return dict(zip(MEASURES, (augrc_all, miou_all, 100.0 * float(camera.mean()),
+    return dict(zip(MEASURES, (augrc_all, miou_all, PERCENT * float(camera.mean()),
                                augrc_camera, miou_camera), strict=True))
 
 
-def scene_labellers(seq, scene_dir: Path, frames: list[int], masks: dict) -> dict:
-    """{labeller: [figures per run]} of SplatLabel's stores and views+completion on `frames`,
-    with gt [M] to check that two runs score the same points."""
+def store_names(scene_dir: Path) -> set[str]:
+    """The SplatLabel stores of a scene's work folder that hold labels."""
+    return {s.name for s in scene_dir.glob(f"{STORE_PREFIX}*")
+            if (s / "sequences").is_dir() and any((s / "sequences").glob(f"*/{PREDICTIONS}"))}
+
+
+def scene_labellers(seq, scene_dir: Path, stores: list[str], frames: list[int],
+                    masks: dict) -> dict[str, list[dict[str, float]]]:
+    """{labeller: [figures per run]} of the SplatLabel `stores` (folder names) and
+    views+completion of one scene's work folder on `frames` (masks: their domains)."""
     seq_name = seq.path.name
-    dirs = {SPLATLABEL: [s / "sequences" / seq_name
-                         for s in sorted(scene_dir.glob(f"{STORE_PREFIX}*")) if s.is_dir()],
+    dirs = {SPLATLABEL: [scene_dir / name / "sequences" / seq_name for name in stores],
             HYBRID: [scene_dir / HYBRID]}
-    out, gt = {}, None
-    for name, pred_dirs in dirs.items():
-        out[name] = []
-        for pred_dir in pred_dirs:
-            points = gather_points(seq, pred_dir, frames, masks=masks)
-            gt = points.gt19 if gt is None else gt
-            if not np.array_equal(gt, points.gt19):
-                raise SystemExit(f"{pred_dir}: scores other points than {dirs[SPLATLABEL][0]}")
-            out[name].append(figures(points))
-        if not out[name]:
-            raise SystemExit(f"{scene_dir}: no {name} run")
-    return {"labellers": out, "gt": gt}
+    return {name: [figures(gather_points(seq, d, frames, masks=masks)) for d in pred_dirs]
+            for name, pred_dirs in dirs.items()}
 
 
-def scene_lengths(spec, work: Path, cut_run: Path, cut_data: Path, keep: int) -> dict:
-    """{length: {labeller: [figures]}} of one sequence's last `keep` frames, labelled from the
-    whole sequence and from those frames alone."""
-    whole = open_sequence(shared_data_dir() / spec.shared)
-    frames = labelled_frames(whole)
-    masks = frame_domains(whole, frames, PointEvalConfig())  # the whole chunk's camera domain
-    last = {name: parts[-keep:] for name, parts in masks.items()}
-    long = scene_labellers(whole, work / spec.name, frames[-keep:], last)
-    cut = open_sequence(cut_data / spec.shared)
-    cut_frames = labelled_frames(cut)
-    short = scene_labellers(cut, cut_run / "work" / spec.name, cut_frames,
-                            frame_domains(cut, cut_frames, PointEvalConfig()))
-    if not np.array_equal(long["gt"], short["gt"]):
-        raise SystemExit(f"{spec.name}: the cut sequence's points differ from the last {keep} "
-                         "frames of the whole one")
-    return {"whole": long["labellers"], "cut": short["labellers"]}
+def matching_frames(whole_ids: list[str], frames: list[int], cut_ids: list[str]) -> list[int]:
+    """The positions in `frames` (labelled frames of the whole sequence, whose ids are
+    whole_ids) of the frames the cut sequence labels (cut_ids, in order); SystemExit when the
+    cut holds a frame the whole sequence does not label."""
+    position = {whole_ids[i]: n for n, i in enumerate(frames)}
+    missing = [f for f in cut_ids if f not in position]
+    if missing:
+        raise SystemExit(f"the cut sequence labels frames {missing} the whole one does not")
+    return [position[f] for f in cut_ids]
+
+
+def scene_lengths(spec, work: Path, cut_run: Path, cut_data: Path) -> dict:
+    """{length: {labeller: [figures]}} of the frames one sequence's cut labels, labelled from
+    the whole sequence (its whole chunk's camera domain) and from those frames alone (the
+    cut's), with the SplatLabel seeds both runs have."""
+    whole, cut = (open_sequence(shared_data_dir() / spec.shared),
+                  open_sequence(cut_data / spec.shared))
+    frames, cut_frames = labelled_frames(whole), labelled_frames(cut)
+    masks = frame_domains(whole, frames, PointEvalConfig())  # over the whole chunk
+    chosen = matching_frames(whole.frame_ids, frames, [cut.frame_ids[i] for i in cut_frames])
+    last = {name: [parts[n] for n in chosen] for name, parts in masks.items()}
+    long_dir, cut_dir = work / spec.name, cut_run / WORK / spec.name
+    stores = sorted(store_names(long_dir) & store_names(cut_dir))
+    if not stores:
+        raise SystemExit(f"{long_dir}, {cut_dir}: no SplatLabel store (with {PREDICTIONS}) "
+                         "of the same seed in both")
+    return {"whole": scene_labellers(whole, long_dir, stores, [frames[n] for n in chosen], last),
+            "cut": scene_labellers(cut, cut_dir, stores, cut_frames,
+                                   frame_domains(cut, cut_frames, PointEvalConfig()))}
 
 
 def mean_run(runs: list[dict]) -> dict[str, float]:
+    """The mean of each measure over runs (dicts of MEASURES)."""
     return {k: statistics.fmean(r[k] for r in runs) for k in MEASURES}
 
 
@@ -204,11 +234,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default=SEEDS, help="SplatLabel's seeds in the cut run")
     p.add_argument("--json", type=Path, help="write every figure here")
     args = p.parse_args(argv)
+    scenes = [spec for spec in KITTI_REAL.scenes if (args.work / spec.name).is_dir()]
+    if not scenes:
+        raise SystemExit(f"{args.work}: no {KITTI_REAL.name} sequence folder (expected "
+                         f"{', '.join(spec.name for spec in KITTI_REAL.scenes)})")
+    check_settings(args.out, args.frames, args.seeds)
     data = cut_sample(args.out, args.frames)
-    run = args.out / "run"
+    run = args.out / RUN
     label_cut(data, run, args.seeds)
-    results = {spec.name: scene_lengths(spec, args.work, run, data, args.frames)
-               for spec in KITTI_REAL.scenes if (args.work / spec.name).is_dir()}
+    results = {spec.name: scene_lengths(spec, args.work, run, data) for spec in scenes}
     print(markdown(results, args.frames))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

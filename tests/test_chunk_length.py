@@ -29,6 +29,7 @@ def test_a_cut_sequence_is_the_last_frames_of_the_whole_one(kitti_real, tmp_path
         np.testing.assert_array_equal(cut.semantic(i), whole.semantic(offset + i))
         np.testing.assert_allclose(cut.pose(i), whole.pose(offset + i))
         np.testing.assert_array_equal(cut.image(i, 2), whole.image(offset + i, 2))
+        assert cut.times[i] == pytest.approx(whole.times[offset + i])
     with pytest.raises(SystemExit, match="cannot keep"):
         chunk_length.cut_sequence(source, tmp_path / "more", len(whole.frame_ids) + 1)
 
@@ -43,3 +44,20 @@ def test_margins_are_the_seed_mean_minus_views_completion():
     margins = chunk_length.margins(by_length)
     assert margins["whole"]["augrc_all"] == pytest.approx(-2.0)
     assert margins["cut"]["camera_share"] == pytest.approx(40.0)  # SplatLabel's own share
+
+
+def test_the_whole_runs_frames_are_those_the_cut_labels():
+    ids = [f"{i:06d}" for i in range(10)]
+    frames = [0, 2, 4, 5, 6, 7, 8, 9]  # labelled positions of the whole sequence
+    assert chunk_length.matching_frames(ids, frames, ["000005", "000007"]) == [3, 5]
+    with pytest.raises(SystemExit, match="000003"):
+        chunk_length.matching_frames(ids, frames, ["000003"])
+
+
+def test_an_out_folder_made_with_other_settings_is_refused(tmp_path):
+    chunk_length.check_settings(tmp_path, 5, "0,1")
+    chunk_length.check_settings(tmp_path, 5, "0,1")  # the same request reuses it
+    with pytest.raises(SystemExit, match="was made with"):
+        chunk_length.check_settings(tmp_path, 3, "0,1")
+    with pytest.raises(SystemExit, match="was made with"):
+        chunk_length.check_settings(tmp_path, 5, "0")

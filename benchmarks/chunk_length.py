@@ -19,13 +19,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import sys
-from contextlib import contextmanager
 from pathlib import Path
 
-from loso import STORE_PREFIX, scores
+from loso import STORE_PREFIX, point_figures
 from quality_runs import run_python
 from suites import KITTI_REAL, SHARED_DATA_ENV, shared_data_dir
 
@@ -102,28 +100,13 @@ def cut_sample(out: Path, keep: int) -> Path:
     return data
 
 
-@contextmanager
-def shared_data(path: Path):
-    """The suites read the shared sample from `path` while inside."""
-    before = os.environ.get(SHARED_DATA_ENV)
-    os.environ[SHARED_DATA_ENV] = str(path)
-    try:
-        yield
-    finally:
-        if before is None:
-            del os.environ[SHARED_DATA_ENV]
-        else:
-            os.environ[SHARED_DATA_ENV] = before
-
-
 def label_cut(data: Path, run: Path, seeds: str) -> None:
     """quality.py's kitti-real suite on the cut sample, unless `run` already holds its report."""
     if (run / "report.json").is_file():
         return
     args = ["benchmarks/quality.py", "--suite", KITTI_REAL.name, "--out", str(run),
             "--seeds", seeds, "--keep-stores", "--labellers", ",".join(LABELLERS)]
-    with shared_data(data):
-        result = run_python(args, run.parent / "quality.log")
+    result = run_python(args, run.parent / "quality.log", env={SHARED_DATA_ENV: str(data)})
     if result.rc != 0:
         raise SystemExit(f"{run}: quality.py failed (exit {result.rc}): {result.tail()}")
 
@@ -131,11 +114,9 @@ def label_cut(data: Path, run: Path, seeds: str) -> None:
 def figures(points) -> dict[str, float]:
     """MEASURES of one labeller's gathered points."""
     camera = points.domains["camera"]
-    augrc_all, miou_all = scores(points.gt19, points.pred19, points.confidence)
-    augrc_camera, miou_camera = scores(points.gt19[camera], points.pred19[camera],
-                                       points.confidence[camera])
-    return dict(zip(MEASURES, (augrc_all, miou_all, PERCENT * float(camera.mean()),
-                               augrc_camera, miou_camera), strict=True))
+    found = point_figures(points.gt19, points.pred19, points.confidence, camera) | {
+        "camera_share": PERCENT * float(camera.mean())}
+    return {k: found[k] for k in MEASURES}
 
 
 def store_names(scene_dir: Path) -> set[str]:

@@ -104,6 +104,15 @@ def scores(gt: np.ndarray, pred: np.ndarray, confidence: np.ndarray) -> tuple[fl
     return curves.augrc, miou
 
 
+def point_figures(gt: np.ndarray, pred: np.ndarray, confidence: np.ndarray,
+                  camera: np.ndarray) -> dict[str, float]:
+    """The FIGURES of class-set indices gt, pred [M] ranked by confidence [M], over all points
+    and over the camera domain camera (bool [M])."""
+    augrc_all, miou_all = scores(gt, pred, confidence)
+    augrc_camera, miou_camera = scores(gt[camera], pred[camera], confidence[camera])
+    return dict(zip(FIGURES, (augrc_all, miou_all, augrc_camera, miou_camera), strict=True))
+
+
 ShapeParams = tuple[float, float, float]  # (column_share_min, vehicle_min_height_m, scale)
 SHAPES = DEFAULT_EXTRACT.shapes
 DEFAULT_SHAPES: ShapeParams = (SHAPES.column_share_min, SHAPES.vehicle_min_height_m,
@@ -213,11 +222,7 @@ class ScoredRun:
     def figures(self, weight: float, scale: float,
                 shapes: ShapeParams = DEFAULT_SHAPES) -> dict[str, float]:
         """The four FIGURES at (weight, scale, shapes)."""
-        pred, confidence = self.labels(weight, scale, shapes)
-        augrc_all, miou_all = scores(self.gt, pred, confidence)
-        cam = self.camera
-        augrc_camera, miou_camera = scores(self.gt[cam], pred[cam], confidence[cam])
-        return dict(zip(FIGURES, (augrc_all, miou_all, augrc_camera, miou_camera), strict=True))
+        return point_figures(self.gt, *self.labels(weight, scale, shapes), self.camera)
 
     def mismatches(self) -> int:
         """Points whose rebuilt label or confidence at the defaults differs from the written."""

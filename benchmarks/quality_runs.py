@@ -9,6 +9,7 @@ keeps its reason as its status; scoring is ``quality_scoring``'s job.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -77,10 +78,13 @@ class CommandResult:
         return " ".join(self.output[-LOG_TAIL_CHARS:].split())
 
 
-def run_python(args: list[str], log: Path | None = None) -> CommandResult:
-    """Run `python ARGS` from the repository root; keep its output in `log`."""
+def run_python(args: list[str], log: Path | None = None,
+               env: dict[str, str] | None = None) -> CommandResult:
+    """Run `python ARGS` from the repository root, with `env` over this process's environment;
+    keep its output in `log`."""
     start = time.perf_counter()
-    proc = subprocess.run([sys.executable, *args], cwd=REPO_ROOT, capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, *args], cwd=REPO_ROOT, capture_output=True, text=True,
+                          env=None if env is None else {**os.environ, **env})
     result = CommandResult(proc.returncode, time.perf_counter() - start, proc.stdout + proc.stderr)
     if log is not None:
         log.parent.mkdir(parents=True, exist_ok=True)

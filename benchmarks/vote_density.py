@@ -24,7 +24,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from loso import FIGURES, STORE_PREFIX, lowest_mean, parse_floats, scores
+from loso import FIGURES, STORE_PREFIX, lowest_mean, parse_floats, point_figures
 from quality_runs import job_args, run_python
 from suites import KITTI_REAL, shared_data_dir
 
@@ -86,11 +86,8 @@ def store_figures(seq, store: Path, frames: list[int], masks: dict) -> dict[str,
     """The FIGURES of one store's written labels (seq: the open sequence; masks: its frames'
     evaluation domains)."""
     points = gather_points(seq, store / "sequences" / seq.path.name, frames, masks=masks)
-    camera = points.domains["camera"]
-    everything = scores(points.gt19, points.pred19, points.confidence)
-    in_camera = scores(points.gt19[camera], points.pred19[camera], points.confidence[camera])
-    return dict(zip(FIGURES, (everything[0], everything[1], in_camera[0], in_camera[1]),
-                    strict=True))
+    return point_figures(points.gt19, points.pred19, points.confidence,
+                         points.domains["camera"])
 
 
 def scene_figures(work: Path, out: Path, spec, floors: tuple[float, ...]) -> dict[float, list]:

@@ -138,13 +138,19 @@ def neighbour_weights(dist: np.ndarray, ids: np.ndarray, eps: float,
     return weights
 
 
+def voter_rows(ids: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """int [N, k]: the neighbours' rows ids [N, k] where they weigh (weights [N, k] > 0), 0
+    elsewhere: a missing neighbour's id may lie past the Gaussians."""
+    return np.where(weights > 0, ids, 0)
+
+
 def vote(sem_probs: np.ndarray, ids: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """float32 [N, K]: the weighted mean of sem_probs [M, K] over each point's neighbours.
 
     ids: [N, k] rows of sem_probs; weights: [N, k] each neighbour's weight
     (:func:`neighbour_weights`, 0 where missing). Rows with no weight are 0.
     """
-    rows = np.where(weights > 0, ids, 0)
+    rows = voter_rows(ids, weights)
     acc = np.zeros((ids.shape[0], sem_probs.shape[1]), dtype=np.float32)
     for j in range(ids.shape[1]):
         acc += weights[:, j:j + 1] * sem_probs[rows[:, j]]
@@ -165,7 +171,7 @@ def moving_share(motion_mask: np.ndarray, ids: np.ndarray, weights: np.ndarray,
     """float32 [N]: the vote weight of the neighbours whose motion mask [M] is at least
     `threshold` (moving Gaussians; ids, weights [N, k] as in :func:`vote`); 0 without
     neighbours."""
-    moving = np.asarray(motion_mask)[np.where(weights > 0, ids, 0)] >= threshold
+    moving = np.asarray(motion_mask)[voter_rows(ids, weights)] >= threshold
     return weight_share(moving, weights, 0.0)
 
 
@@ -178,7 +184,7 @@ def consensus(sem_probs: np.ndarray, ids: np.ndarray, weights: np.ndarray,
     its class from one on a boundary where two confident groups disagree and one barely wins.
     """
     # one argmax per Gaussian, not a [N, k, K] gather of every neighbour's distribution
-    own = np.argmax(np.asarray(sem_probs), axis=1)[np.where(weights > 0, ids, 0)]
+    own = np.argmax(np.asarray(sem_probs), axis=1)[voter_rows(ids, weights)]
     return weight_share(own == winner[:, None], weights, 0.0)
 
 
@@ -249,7 +255,7 @@ def informed_share(state: GaussianFrameState, usable: np.ndarray, informed: np.n
                                 state.opacities if cfg.opacity_weighted else None)
     is_informed = np.zeros(len(state.means), dtype=bool)
     is_informed[informed] = True
-    return weight_share(is_informed[np.where(weights > 0, ids, 0)], weights, 1.0)
+    return weight_share(is_informed[voter_rows(ids, weights)], weights, 1.0)
 
 
 def vote_points(state: GaussianFrameState, rows: np.ndarray, points_world: np.ndarray,
